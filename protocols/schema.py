@@ -111,11 +111,14 @@ class _Checker:
     def __init__(self, label: str):
         self.label = label
         self.problems: list[str] = []
+        self.suggested: set[str] = set()  # paths offered as "did you mean": not reported again as missing
 
     def bad(self, path: str, problem: str, got: Any, accepted: str) -> None:
         self.problems.append(f"{self.label}: {path}: {problem} (got {got!r}; accepted {accepted})")
 
     def missing(self, path: str, accepted: str) -> None:
+        if path in self.suggested:
+            return
         self.problems.append(f"{self.label}: {path}: missing (accepted {accepted})")
 
     def keys(self, table: Mapping[str, Any], allowed: Sequence[str], prefix: str) -> None:
@@ -123,6 +126,8 @@ class _Checker:
             if key not in allowed:
                 close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
                 hint = f", did you mean {close[0]!r}?" if close else ""
+                if close and close[0] not in table:
+                    self.suggested.add(f"{prefix}{close[0]}")
                 self.bad(f"{prefix}{key}", f"unknown key{hint}", key, "keys " + ", ".join(allowed))
 
     def table(self, d: Mapping[str, Any], key: str, path: str) -> dict[str, Any] | None:
