@@ -173,6 +173,22 @@ def _short_str(s: str) -> bytes:
     return bytes([len(b)]) + b
 
 
+_TYPE_OF: dict[type, MsgType] = {
+    HostHello: MsgType.HOST_HELLO, Configure: MsgType.CONFIGURE, Arm: MsgType.ARM, Disarm: MsgType.DISARM,
+    SetpointsMsg: MsgType.SETPOINTS, Estop: MsgType.ESTOP, Heartbeat: MsgType.HEARTBEAT,
+    DeviceHello: MsgType.DEVICE_HELLO, Ack: MsgType.ACK, Nack: MsgType.NACK, Sample: MsgType.TELEMETRY,
+    FaultReport: MsgType.FAULT,
+}  # fmt: skip
+
+
+def message_type(msg: Message) -> MsgType:
+    """The wire type of a message object."""
+    try:
+        return _TYPE_OF[type(msg)]
+    except KeyError:
+        raise WireError(f"not a wire message: {type(msg).__name__}") from None
+
+
 def _encode_body(msg: Message) -> tuple[MsgType, bytes]:
     if isinstance(msg, Sample):
         return MsgType.TELEMETRY, _TELEMETRY.pack(
