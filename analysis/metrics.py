@@ -75,34 +75,43 @@ def normalised_force_error_pct(force_n: np.ndarray, force_ref_n: np.ndarray) -> 
 
 def cross_correlation_lag_s(reference: np.ndarray, measured: np.ndarray, rate_hz: float,
                             max_lag_s: float | None = None) -> float:
-    """Lag (s) of the maximum of the cross-correlation of measured with reference; > 0 = measured lags.
+    """Lag (s) of the maximum of the normalised cross-correlation of measured with reference; > 0 = measured lags.
 
-    With K = max_lag_s * rate_hz samples (a quarter of the signal if None), the
-    mean-removed signals are correlated over a fixed window so that every lag
-    sums the same number of products (no edge bias):
-        c(k) = sum_{n=K}^{N-K-1} m[n] r[n - k],   |k| <= K,
-    lag = argmax_k c(k) / rate_hz, refined to a fraction of a sample by a parabola
-    through the peak and its two neighbours.
+    With K = max_lag_s * rate_hz samples (a quarter of the signal if None) and the
+    fixed window W = m[K : N-K] of the measured signal, each lag k in [-K, K] gets
+    the correlation coefficient of W with the equally long reference segment
+    shifted by k:
+        rho(k) = corr( m[n], r[n - k] ),  n = K .. N-K-1,
+    lag = argmax_k rho(k) / rate_hz, refined to a fraction of a sample by a parabola
+    through the peak and its two neighbours. Normalising per lag makes a pure delay
+    give rho = 1 exactly at its lag, also for a sinusoid over a span that is not a
+    whole number of periods (where the raw correlation sum is biased).
     """
     r = np.asarray(reference, dtype=np.float64)
     m = np.asarray(measured, dtype=np.float64)
     if r.size != m.size or r.size < 8:
         raise ValueError(f"cross_correlation_lag_s: need two equal-length signals of >= 8 samples, got {r.size} and {m.size}")
-    r = r - r.mean()
-    m = m - m.mean()
     k_max = r.size // 4 if max_lag_s is None else int(round(max_lag_s * rate_hz))
-    k_max = max(1, min(k_max, (r.size - 2) // 2))
-    window = m[k_max: r.size - k_max]
-    # correlate(r, window, "valid")[j] = sum_n r[n + j] m[n + K]: the lag k = K - j
-    xc = signal.correlate(r, window, mode="valid", method="fft")[::-1]
+    k_max = max(1, min(k_max, (r.size - 4) // 2))
+    w = m[k_max: r.size - k_max]
+    w = w - w.mean()
+    n = w.size
+    # sum_n w[n] r[n + j] for j = 0..2K (j = K - k), and the sliding mean / energy of r
+    cross = signal.correlate(r, w, mode="valid", method="fft")
+    c1 = np.concatenate([[0.0], np.cumsum(r)])
+    c2 = np.concatenate([[0.0], np.cumsum(r * r)])
+    seg_sum = c1[n:] - c1[:-n]
+    seg_var = np.maximum(c2[n:] - c2[:-n] - seg_sum**2 / n, 0.0)
+    denom = np.sqrt(seg_var * np.sum(w * w))
+    rho = np.divide(cross, denom, out=np.zeros_like(cross), where=denom > 0)[::-1]  # index i <-> lag k = i - K
     lags = np.arange(-k_max, k_max + 1)
-    i = int(np.argmax(xc))
+    i = int(np.argmax(rho))
     shift = 0.0
-    if 0 < i < xc.size - 1:
-        y0, y1, y2 = xc[i - 1], xc[i], xc[i + 1]
-        denom = y0 - 2 * y1 + y2
-        if denom < 0:
-            shift = 0.5 * (y0 - y2) / denom
+    if 0 < i < rho.size - 1:
+        y0, y1, y2 = rho[i - 1], rho[i], rho[i + 1]
+        curvature = y0 - 2 * y1 + y2
+        if curvature < 0:
+            shift = 0.5 * (y0 - y2) / curvature
     return float((lags[i] + shift) / rate_hz)
 
 

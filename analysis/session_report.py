@@ -1,0 +1,439 @@
+"""Per-trial metrics of one session archive.
+
+A session archive (`console/ARCHIVE.md`) is cut into trials by its `/events`:
+each `trial_start` carries the trial (kind, condition, params,
+`analysed_from_s`), each `trial_end` its status. Only a trial's analysed span
+(from `analysed_from_s` after its start to its end) is measured. Signals are
+resampled to 200 Hz and low-passed at 10 Hz (`analysis.signals`) before any
+metric (`analysis.metrics`); references are resampled without filtering.
+
+What is measured per kind (metric names carry their unit):
+- step (bench): rise_time_s, settling_time_s, overshoot_pct (+ *_status strings)
+- ramp (bench): ramp_rmse_n
+- force_sine (bench): gain_db, phase_deg, force_error_neg_pct, force_error_pos_pct, lag_s
+- pendulum: angle_rmse_deg, force_rmse_n
+- mjt (suit): angle_rmse_deg, force_rmse_n, sparc_angle, sparc_force
+- sine (suit): angle_rmse_deg, force_rmse_n, sparc_angle, sparc_force, gain_db / phase_deg (angle),
+  angle_gain_db, angle_phase_deg, force_gain_db, force_phase_deg, force_error_neg_pct,
+  force_error_pos_pct, lag_s
+Force metrics on the suit compare the measured cable force with the G/A
+reference from the measured angle (`force_ref_n` in the telemetry); in the
+`unpowered` condition the cable is untethered, so there are none.
+Per condition, across the frequencies of a sine sweep: angle_bandwidth_hz and
+force_bandwidth_hz (see `condition_metrics`).
+"""
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from analysis import metrics as m
+from analysis import signals
+from analysis.archive import Archive, ArchiveError, read_archive
+
+RATE_HZ = signals.ANALYSIS_RATE_HZ
+BASELINE_WINDOW_S = 0.25  # measured force this long before a step's onset is its baseline
+LAG_SEARCH_S = 1.0  # cross-correlation lags searched within +-1 s
+ANALYSED_KINDS = ("step", "ramp", "force_sine", "pendulum", "mjt", "sine")
+# The zero-phase filter spreads the fall at a step's end about this far back into the hold,
+# so the hold's last samples are left out of the step metrics.
+STEP_END_GUARD_S = 0.1
+
+
+class NotASessionArchive(ArchiveError):
+    """The file is MCAP but not an exoconsole session archive."""
+
+
+@dataclass
+class TrialResult:
+    """One trial's metrics. `metrics` values are floats, None (with a `*_status` string saying why) or strings."""
+
+    session: str
+    index: int
+    protocol: str
+    condition: str | None
+    kind: str
+    status: str  # trial_end status: completed, skipped, aborted, faulted; "truncated" when the archive ends inside it
+    params: dict[str, Any]
+    metrics: dict[str, Any]
+    # curves for figures (not in the JSON): e.g. a step's response around its onset
+    trace: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "session": self.session, "index": self.index, "protocol": self.protocol, "condition": self.condition,
+            "kind": self.kind, "metrics": _json_safe(self.metrics), "status": self.status, "params": _json_safe(self.params),
+        }  # fmt: skip
+
+
+@dataclass
+class SessionResult:
+    """Everything measured in one archive."""
+
+    session: str  # session_id (shared by the parts of one session) or the file's stem
+    path: Path
+    protocol: str
+    kind: str  # bench, pendulum, suit
+    participant: str
+    complete: bool
+    note: str
+    trials: list[TrialResult]
+    condition_metrics: dict[str, dict[str, Any]]  # per condition, over a sine sweep: bandwidths
+    rmse_by_target: dict[str, dict[str, float]]  # per condition: {"30": angle RMSE (deg), ...}
+    problems: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "session": self.session, "path": str(self.path), "protocol": self.protocol, "kind": self.kind,
+            "participant": self.participant, "complete": self.complete, "note": self.note,
+            "n_trials": len(self.trials), "condition_metrics": _json_safe(self.condition_metrics),
+            "angle_rmse_deg_by_target": _json_safe(self.rmse_by_target), "problems": list(self.problems),
+        }  # fmt: skip
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if np.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+# --- segmenting -----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrialSpan:
+    index: int
+    detail: dict[str, Any]
+    start_us: int
+    end_us: int
+    status: str
+
+
+def trial_spans(archive: Archive) -> list[TrialSpan]:
+    """Trials from the `/events` trial_start / trial_end pairs, in order.
+
+    A trial whose end is missing (the archive stops inside it) ends at the last
+    telemetry sample, with status "truncated"."""
+    starts: dict[int, tuple[int, dict[str, Any]]] = {}
+    spans: list[TrialSpan] = []
+    last_us = int(archive.telemetry["t_us"][-1]) if archive.telemetry["t_us"].size else 0
+    for ev in archive.events:
+        kind, idx = ev.get("type"), ev.get("trial_index")
+        if kind == "trial_start" and isinstance(idx, int):
+            starts[idx] = (int(ev["t_us"]), dict(ev.get("detail") or {}))
+        elif kind == "trial_end" and idx in starts:
+            t0, detail = starts.pop(idx)
+            spans.append(TrialSpan(idx, detail, t0, int(ev["t_us"]), str((ev.get("detail") or {}).get("status", "completed"))))
+    for idx, (t0, detail) in starts.items():
+        spans.append(TrialSpan(idx, detail, t0, max(t0, last_us), "truncated"))
+    return sorted(spans, key=lambda s: (s.start_us, s.index))
+
+
+def _window(t_us: np.ndarray, start_us: int, end_us: int) -> slice:
+    return slice(int(np.searchsorted(t_us, start_us, "left")), int(np.searchsorted(t_us, end_us, "right")))
+
+
+# --- per kind -------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _TrialData:
+    """A trial's analysed span on the 200 Hz grid; t_s from the trial's start."""
+
+    t_s: np.ndarray
+    angle_deg: np.ndarray
+    force_n: np.ndarray
+    force_ref_n: np.ndarray
+    ref_angle_deg: np.ndarray | None
+    ref_force_n: np.ndarray | None
+
+
+def _f(params: Mapping[str, Any], key: str, default: float = float("nan")) -> float:
+    try:
+        return float(params.get(key, default))
+    except (TypeError, ValueError):
+        return default
+
+
+def _step(data: _TrialData, params: Mapping[str, Any], pre_force_n: np.ndarray) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    amplitude_n = _f(params, "amplitude_n")
+    pretension_n = _f(params, "pretension_n", 5.0)
+    hold_s = _f(params, "hold_s", data.t_s[-1] - data.t_s[0])
+    t, y = data.t_s, data.force_n
+    onset_s, end_s = float(t[0]), float(t[0]) + hold_s
+    if data.ref_force_n is not None and np.all(np.isfinite(data.ref_force_n)):
+        high = data.ref_force_n >= 0.5 * (pretension_n + amplitude_n)
+        if high.any():
+            first = int(np.argmax(high))
+            onset_s = float(t[first])
+            after = np.flatnonzero(~high[first:])
+            end_s = float(t[first + after[0]]) if after.size else float(t[-1])
+    baseline = float(np.mean(pre_force_n)) if pre_force_n.size >= 5 else pretension_n
+    keep = (t >= onset_s) & (t <= end_s - STEP_END_GUARD_S)
+    if keep.sum() < 3 or amplitude_n == baseline:
+        return {"rise_time_s": None, "rise_status": "no data", "amplitude_n": amplitude_n}, {}
+    s = m.step_metrics(t[keep], y[keep], onset_s, amplitude_n, baseline=baseline)
+    out = {
+        "amplitude_n": amplitude_n, "rise_time_s": s.rise_time_s, "rise_status": s.rise_status,
+        "settling_time_s": s.settling_time_s, "settling_status": s.settling_status,
+        "overshoot_pct": s.overshoot_pct, "baseline_n": s.baseline,
+    }  # fmt: skip
+    return out, {"t_s": t[keep] - onset_s, "force_n": y[keep]}
+
+
+def _force_sine(data: _TrialData, params: Mapping[str, Any]) -> dict[str, Any]:
+    f_hz = _f(params, "frequency_hz")
+    ref = data.ref_force_n if data.ref_force_n is not None else data.force_ref_n
+    out: dict[str, Any] = {"frequency_hz": f_hz}
+    try:
+        ratio, phase = m.gain_phase(data.t_s, ref, data.force_n, f_hz)
+        out.update(gain_db=float(m.gain_db(ratio)), phase_deg=phase)
+    except ValueError as e:
+        out.update(gain_db=None, gain_status=str(e))
+    neg, pos = m.normalised_force_error_pct(data.force_n, ref)
+    out.update(force_error_neg_pct=neg, force_error_pos_pct=pos)
+    if data.t_s.size >= 8:
+        out["lag_s"] = m.cross_correlation_lag_s(ref, data.force_n, RATE_HZ, LAG_SEARCH_S)
+    return out
+
+
+def _speed_sparc(x: np.ndarray) -> float:
+    """SPARC of the speed profile |dx/dt| of an already filtered signal."""
+    return m.sparc(np.abs(signals.derivative(x, RATE_HZ)), RATE_HZ)
+
+
+def _tracking(data: _TrialData, with_force: bool, with_sparc: bool) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if data.ref_angle_deg is not None:
+        out["angle_rmse_deg"] = m.rmse(data.ref_angle_deg, data.angle_deg)
+    if with_sparc:
+        out["sparc_angle"] = _speed_sparc(data.angle_deg)
+    if with_force:
+        out["force_rmse_n"] = m.rmse(data.force_ref_n, data.force_n)
+        if with_sparc:
+            out["sparc_force"] = _speed_sparc(data.force_n)
+    return out
+
+
+def _sine(data: _TrialData, params: Mapping[str, Any], with_force: bool) -> dict[str, Any]:
+    f_hz = _f(params, "frequency_hz")
+    out: dict[str, Any] = {"frequency_hz": f_hz}
+    out.update(_tracking(data, with_force, with_sparc=True))
+    try:
+        if data.ref_angle_deg is not None:
+            ratio, phase = m.gain_phase(data.t_s, data.ref_angle_deg, data.angle_deg, f_hz)
+            out.update(angle_gain_db=float(m.gain_db(ratio)), angle_phase_deg=phase)
+            out.update(gain_db=out["angle_gain_db"], phase_deg=phase)
+        if with_force:
+            ratio, phase = m.gain_phase(data.t_s, data.force_ref_n, data.force_n, f_hz)
+            out.update(force_gain_db=float(m.gain_db(ratio)), force_phase_deg=phase)
+    except ValueError as e:
+        out["gain_status"] = str(e)
+    if with_force:
+        neg, pos = m.normalised_force_error_pct(data.force_n, data.force_ref_n)
+        out.update(force_error_neg_pct=neg, force_error_pos_pct=pos)
+        if data.t_s.size >= 8:
+            out["lag_s"] = m.cross_correlation_lag_s(data.force_ref_n, data.force_n, RATE_HZ, LAG_SEARCH_S)
+    return out
+
+
+def trial_metrics(kind: str, condition: str | None, data: _TrialData, params: Mapping[str, Any],
+                  pre_force_n: np.ndarray) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The metrics of one trial's analysed span (see the module docstring for what each kind gives)."""
+    powered = condition != "unpowered"
+    if kind == "step":
+        return _step(data, params, pre_force_n)
+    if kind == "ramp":
+        ref = data.ref_force_n if data.ref_force_n is not None else data.force_ref_n
+        return {"ramp_rmse_n": m.rmse(ref, data.force_n), "peak_n": _f(params, "peak_n")}, {}
+    if kind == "force_sine":
+        return _force_sine(data, params), {}
+    if kind == "pendulum":
+        return {"amplitude_deg": _f(params, "target_deg"), **_tracking(data, True, with_sparc=False)}, {}
+    if kind == "mjt":
+        return {"target_deg": _f(params, "target_deg"), **_tracking(data, powered, with_sparc=True)}, {}
+    if kind == "sine":
+        return _sine(data, params, powered), {}
+    return {}, {}
+
+
+# --- per session ----------------------------------------------------------------------------------------------
+
+
+def condition_metrics(trials: Sequence[TrialResult], kind: str) -> dict[str, dict[str, Any]]:
+    """Per condition, across the frequencies of its sine trials: bandwidths (Hz) with a status each.
+
+    angle_bandwidth_hz: -3 dB below the low-frequency level of the angle gain (suit sine).
+    force_bandwidth_hz: on the bench, -3 dB below the low-frequency force gain (force_sine);
+    on the suit, the first frequency where the force gain leaves the +-3 dB band around its
+    low-frequency level (`force_rise_3db_hz` is where it rises 3 dB above it,
+    `force_drop_3db_hz` where it falls 3 dB below). None + "not reached within the
+    tested range" when the tested frequencies never get there.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    by_cond: dict[str, list[TrialResult]] = {}
+    for tr in trials:
+        if tr.kind in ("sine", "force_sine") and tr.condition is not None:
+            by_cond.setdefault(tr.condition, []).append(tr)
+    for cond, trs in by_cond.items():
+        res: dict[str, Any] = {}
+        f = [tr.metrics.get("frequency_hz") for tr in trs]
+
+        def crossing(key: str, change_db: float) -> m.Crossing | None:
+            pairs = [(fi, tr.metrics.get(key)) for fi, tr in zip(f, trs, strict=True)]
+            pairs = [(fi, g) for fi, g in pairs if isinstance(g, float) and fi is not None]
+            if len(pairs) < 2:
+                return None
+            return m.gain_crossing([p[0] for p in pairs], [p[1] for p in pairs], change_db)
+
+        def put(name: str, c: m.Crossing | None) -> None:
+            if c is not None:
+                res[name], res[name.replace("_hz", "_status")] = c.frequency_hz, c.status
+
+        if any(tr.kind == "force_sine" for tr in trs):
+            put("force_bandwidth_hz", crossing("gain_db", -3.0))
+        else:
+            put("angle_bandwidth_hz", crossing("angle_gain_db", -3.0))
+            rise, drop = crossing("force_gain_db", +3.0), crossing("force_gain_db", -3.0)
+            put("force_rise_3db_hz", rise)
+            put("force_drop_3db_hz", drop)
+            if rise is not None and drop is not None:
+                reached = [c.frequency_hz for c in (rise, drop) if c.frequency_hz is not None]
+                first = min(reached) if reached else None
+                res["force_bandwidth_hz"] = first
+                res["force_bandwidth_status"] = m.OK if reached else m.NOT_REACHED_IN_RANGE
+        if res:
+            out[cond] = res
+    return out
+
+
+def _rmse_by_target(traces: list[tuple[str | None, float, np.ndarray, np.ndarray]]) -> dict[str, dict[str, float]]:
+    out: dict[str, dict[str, float]] = {}
+    by_cond: dict[str, list[tuple[float, np.ndarray, np.ndarray]]] = {}
+    for cond, target, ref, meas in traces:
+        by_cond.setdefault(str(cond), []).append((target, ref, meas))
+    for cond, items in by_cond.items():
+        g = m.rmse_by_group([i[1] for i in items], [i[2] for i in items], [f"{i[0]:g}" for i in items])
+        out[cond] = dict(sorted(g.items(), key=lambda kv: float(kv[0])))
+    return out
+
+
+def analyse_archive(archive: Archive) -> SessionResult:
+    """Per-trial metrics of a session archive (see the module docstring).
+
+    Raises NotASessionArchive for an MCAP file that is not an exoconsole session."""
+    protocol_meta = archive.metadata.get("protocol")
+    if protocol_meta is None or "/telemetry" not in archive.message_counts and not archive.events:
+        raise NotASessionArchive(
+            f"{archive.path}: not an exoconsole session archive (it has no 'protocol' metadata and "
+            f"no /telemetry or /events messages); analyze reads the .mcap files `exoconsole run` writes"
+        )
+    session_meta = archive.metadata.get("session", {})
+    session_id = session_meta.get("session_id") or archive.path.stem
+    protocol = protocol_meta.get("name", "?")
+    kind = protocol_meta.get("kind", "?")
+    participant = archive.metadata.get("participant", {}).get("id", "?")
+    tel = archive.telemetry
+    t_us = tel["t_us"]
+    if t_us.size and np.any(np.diff(t_us) < 0):
+        order = np.argsort(t_us, kind="stable")
+        tel = {k: v[order] for k, v in tel.items()}
+        t_us = tel["t_us"]
+    ref = archive.reference
+    problems: list[str] = []
+    if not archive.complete:
+        problems.append(f"{archive.path.name}: {archive.note}; analysed up to where it ends")
+    trials: list[TrialResult] = []
+    target_traces: list[tuple[str | None, float, np.ndarray, np.ndarray]] = []
+    for span in trial_spans(archive):
+        d = span.detail
+        trial_kind = str(d.get("kind", "?"))
+        if trial_kind == "rest":
+            continue
+        condition = d.get("condition")
+        params = {k: v for k, v in d.items() if k not in _TRIAL_FIELDS}
+        result = TrialResult(session_id, span.index, protocol, condition, trial_kind, span.status, params, {})
+        trials.append(result)
+        if trial_kind not in ANALYSED_KINDS or span.status == "skipped":
+            continue
+        from_us = span.start_us + int(round(float(d.get("analysed_from_s", 0.0) or 0.0) * 1e6))
+        w = _window(t_us, from_us, span.end_us)
+        mine = tel["trial_index"][w] == span.index  # the window's edges may hold between-trial samples
+        if mine.sum() < 4:
+            result.metrics["note"] = "no telemetry in the analysed span"
+            continue
+        tw = (t_us[w][mine] - span.start_us) / 1e6
+        _, cols = signals.condition(tw, {k: tel[k][w][mine] for k in ("angle_deg", "force_n", "force_ref_n")})
+        grid_t, refs = _reference_on_grid(ref, span, from_us, tw)
+        data = _TrialData(grid_t, cols["angle_deg"], cols["force_n"], cols["force_ref_n"],
+                          refs.get("angle_deg"), refs.get("force_n"))
+        pre = _window(t_us, span.start_us - int(BASELINE_WINDOW_S * 1e6), span.start_us - 1)
+        try:
+            result.metrics, result.trace = trial_metrics(trial_kind, condition, data, params, tel["force_n"][pre])
+        except ValueError as e:  # a span too short for a metric: say so, keep the rest of the session
+            result.metrics = {"note": f"not analysed: {e}"}
+        if span.status == "truncated":
+            result.metrics["note"] = "the archive ends inside this trial; analysed up to its end"
+        if trial_kind in ("mjt", "pendulum") and data.ref_angle_deg is not None:
+            target_traces.append((condition, _f(params, "target_deg"), data.ref_angle_deg, data.angle_deg))
+    if not trials:
+        problems.append(f"{archive.path.name}: no trials found in /events")
+    return SessionResult(
+        session=session_id, path=archive.path, protocol=protocol, kind=kind, participant=participant,
+        complete=archive.complete, note=archive.note, trials=trials,
+        condition_metrics=condition_metrics(trials, kind), rmse_by_target=_rmse_by_target(target_traces),
+        problems=problems,
+    )  # fmt: skip
+
+
+_TRIAL_FIELDS = ("index", "block", "condition", "kind", "controller", "reference", "start_s", "duration_s",
+                 "analysed_from_s", "preview_s")  # fmt: skip
+
+
+def _reference_on_grid(ref: Mapping[str, np.ndarray], span: TrialSpan, from_us: int,
+                       tel_t_s: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The trial's /reference columns on the same 200 Hz grid as its telemetry (no filtering)."""
+    grid_t = signals.uniform_time_s(tel_t_s)
+    out: dict[str, np.ndarray] = {}
+    r_t = ref.get("t_us")
+    if r_t is None or r_t.size == 0:
+        return grid_t, out
+    lo, hi = int(np.searchsorted(r_t, from_us, "left")), int(np.searchsorted(r_t, span.end_us, "right"))
+    sel = slice(lo, hi)
+    mine = ref["trial_index"][sel] == span.index
+    rt = (r_t[sel][mine] - span.start_us) / 1e6
+    if rt.size < 2:
+        return grid_t, out
+    for name in ("angle_deg", "force_n"):
+        v = ref[name][sel][mine]
+        if np.isfinite(v).sum() >= 2:
+            ok = np.isfinite(v)
+            out[name] = np.interp(grid_t, rt[ok], v[ok])
+    return grid_t, out
+
+
+def analyse_file(path: Path | str) -> SessionResult:
+    """`read_archive` then `analyse_archive`; raises ArchiveError (with a message) for unreadable files."""
+    return analyse_archive(read_archive(path))
+
+
+def expanded_protocol(archive: Archive) -> dict[str, Any] | None:
+    """The `expanded.json` attachment (the trial list as planned), if the archive has it."""
+    raw = archive.attachments.get("expanded.json")
+    if raw is None:
+        return None
+    try:
+        return json.loads(raw)
+    except (ValueError, UnicodeDecodeError):
+        return None

@@ -1,0 +1,100 @@
+"""Per-trial metrics from real MCAP files whose plants have closed-form answers."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+from analysis import metrics as m
+from analysis.archive import ArchiveError
+from analysis.session_report import NotASessionArchive, analyse_file
+
+from synthetic_sessions import SUIT_ANGLE_TAU_S, SUIT_FORCE_DELAY_S, SUIT_FREQS_HZ
+
+
+def test_bench_step_rise_time_per_amplitude_and_controller(bench_step_archive: Path) -> None:
+    res = analyse_file(bench_step_archive)
+    assert res.protocol == "bench-step" and res.complete and not res.problems
+    steps = [t for t in res.trials if t.kind == "step"]
+    assert len(steps) == 7
+    for tr in steps[:6]:
+        tau = 0.08 if tr.condition == "DF" else 0.2
+        assert tr.metrics["rise_status"] == m.OK
+        # the 10 Hz zero-phase filter smooths the corner at the onset a little
+        assert tr.metrics["rise_time_s"] == pytest.approx(tau * np.log(9), rel=0.05)
+        assert tr.metrics["settling_time_s"] == pytest.approx(tau * np.log(20), rel=0.05)
+        assert tr.metrics["overshoot_pct"] < 1.0
+        assert tr.metrics["baseline_n"] == pytest.approx(5.0, abs=0.01)
+        assert tr.trace["t_s"][0] == pytest.approx(0.0, abs=1e-9)
+    short = steps[6]
+    assert short.metrics["rise_time_s"] is None and short.metrics["rise_status"] == m.DID_NOT_REACH_90
+    assert short.metrics["settling_status"] == m.DID_NOT_SETTLE
+
+
+def test_suit_session_every_metric(suit_archive: Path) -> None:
+    res = analyse_file(suit_archive)
+    sines = {(t.condition, t.metrics["frequency_hz"]): t.metrics for t in res.trials if t.kind == "sine"}
+    assert len(sines) == 2 * len(SUIT_FREQS_HZ)
+    for (cond, f), mt in sines.items():
+        h = 1 / (1 + 2j * np.pi * f * SUIT_ANGLE_TAU_S[cond])
+        assert mt["angle_gain_db"] == pytest.approx(20 * np.log10(abs(h)), abs=0.05)
+        assert mt["angle_phase_deg"] == pytest.approx(np.degrees(np.angle(h)), abs=0.5)
+        assert mt["lag_s"] == pytest.approx(SUIT_FORCE_DELAY_S[cond], abs=0.004)
+        assert mt["force_phase_deg"] == pytest.approx(-360 * f * SUIT_FORCE_DELAY_S[cond], abs=1.5)
+        # measured force lags its reference, so the error is both signs, summing to the mean error
+        assert mt["force_error_neg_pct"] < 0 < mt["force_error_pos_pct"]
+        for k in ("angle_rmse_deg", "force_rmse_n", "sparc_angle", "sparc_force"):
+            assert np.isfinite(mt[k])
+    for cond, tau in SUIT_ANGLE_TAU_S.items():
+        cm = res.condition_metrics[cond]
+        expected = np.sqrt(10**0.3 - 1) / (2 * np.pi * tau)
+        if expected < max(SUIT_FREQS_HZ):
+            assert cm["angle_bandwidth_hz"] == pytest.approx(expected, rel=0.1)
+        else:
+            assert cm["angle_bandwidth_hz"] is None and cm["angle_bandwidth_status"] == m.NOT_REACHED_IN_RANGE
+        assert "force_bandwidth_hz" in cm
+    mjts = [t for t in res.trials if t.kind == "mjt"]
+    assert len(mjts) == 6
+    for t in mjts:
+        err = 2.0 if t.condition == "DF" else 1.0
+        # the synthetic angle error is err sin(pi t) over the whole trial
+        tt = np.arange(int((1.875 * t.params["target_deg"] / 84.0 + 3.0) * 200)) / 200
+        assert t.metrics["angle_rmse_deg"] == pytest.approx(np.sqrt(np.mean((err * np.sin(np.pi * tt)) ** 2)), rel=0.01)
+        assert t.metrics["force_rmse_n"] == pytest.approx(2.0, abs=0.05)
+        assert -3.0 < t.metrics["sparc_angle"] < 0
+    assert set(res.rmse_by_target["DF"]) == {"30", "60", "90"}
+
+
+def test_truncated_archive_is_analysed_up_to_its_end(suit_archive: Path, tmp_path: Path) -> None:
+    data = suit_archive.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    res = analyse_file(cut)
+    full = analyse_file(suit_archive)
+    assert not res.complete
+    assert res.problems and "analysed up to where it ends" in res.problems[0]
+    assert 0 < len(res.trials) < len(full.trials)
+    last = res.trials[-1]
+    assert last.status == "truncated" or all(t.status == "completed" for t in res.trials)
+    # the trials it has are the same as in the full file
+    first = res.trials[0]
+    assert first.metrics["angle_rmse_deg"] == pytest.approx(full.trials[0].metrics["angle_rmse_deg"])
+
+
+def test_other_mcap_is_refused_with_a_message(tmp_path: Path) -> None:
+    p = tmp_path / "other.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema(name="x", encoding="jsonschema", data=b"{}")
+        cid = w.register_channel(topic="/camera", message_encoding="json", schema_id=sid)
+        w.add_message(cid, log_time=1, publish_time=1, data=b"{}")
+        w.finish()
+    with pytest.raises(NotASessionArchive, match="not an exoconsole session archive"):
+        analyse_file(p)
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"hello world")
+    with pytest.raises(ArchiveError, match="not an MCAP"):
+        analyse_file(junk)
