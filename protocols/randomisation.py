@@ -48,7 +48,7 @@ def balanced_latin_square(n: int) -> list[list[int]]:
             first.append(hi)
             hi -= 1
     rows = [[(c + r) % n for c in first] for r in range(n)]
-    if n % 2 == 1:
+    if n % 2 == 1 and n > 1:
         rows += [row[::-1] for row in rows]
     return rows
 

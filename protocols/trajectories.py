@@ -38,7 +38,10 @@ def min_jerk_deg(t_s: ArrayLike, start_deg: float, end_deg: float, duration_s: f
     if duration_s <= 0:
         return np.where(t < 0, start_deg, end_deg).astype(np.float64)
     tau = np.clip(t / duration_s, 0.0, 1.0)
-    return start_deg + (end_deg - start_deg) * tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+    moving = start_deg + (end_deg - start_deg) * tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+    # Snap the last 1e-12 of the move to the exact end (the polynomial is within 1e-35 of it there),
+    # so the end holds exactly despite rounding in start + delta and in t - offset.
+    return np.where(tau >= 1.0 - 1e-12, float(end_deg), moving)
 
 
 def hold(t_s: ArrayLike, value: float) -> NDArray[np.float64]:
