@@ -132,6 +132,8 @@ class SerialRig(Rig):
         self._command_sequence(wire.setpoint_frames(setpoints.kind, setpoints.t_us, setpoints.values))
 
     def samples(self, timeout_s: float = 0.05) -> list[Sample]:
+        if not self._opened:
+            raise RigError(f"serial rig on {self.port} is not open")
         with self._samples_cv:
             if not self._samples and self._lost_reason is None and self._connected:
                 self._samples_cv.wait(timeout_s)
@@ -346,10 +348,14 @@ class SerialRig(Rig):
         self._hello_event.set()
 
     def _handshake(self, first: bool) -> None:
-        self._hello_event.clear()
-        sent_s = _now_s()
-        self._send(wire.HostHello(*wire.PROTOCOL_VERSION))
-        if not self._hello_event.wait(self._handshake_timeout_s if first else 0.3):
+        deadline = _now_s() + (self._handshake_timeout_s if first else 0.3)
+        while True:  # HELLO again every 100 ms: one may be lost to noise
+            self._hello_event.clear()
+            sent_s = _now_s()
+            self._send(wire.HostHello(*wire.PROTOCOL_VERSION))
+            if self._hello_event.wait(min(0.1, max(0.0, deadline - sent_s))) or _now_s() >= deadline:
+                break
+        if not self._hello_event.is_set():
             raise RigError(f"no HELLO from {self.port} within {self._handshake_timeout_s:g} s: "
                            "is this an exoconsole rig, and is its firmware running?")  # fmt: skip
         hello = self._hello

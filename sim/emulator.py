@@ -6,8 +6,11 @@ slave, as it would open /dev/ttyACM0. `unplug()` closes the pty master and
 removes the symlink (the host's reads fail, as after pulling a USB cable);
 `replug()` makes a new pty behind the same path. `reset()` restarts the
 "firmware" (new plant, new boot id, unsolicited HELLO), `set_silent(True)`
-kills the transmitter, and `corrupt_fraction` flips that fraction of bytes in
-both directions, so every fault the host must survive can be produced.
+kills the transmitter, `corrupt_fraction` flips that fraction of the bytes the
+device sends and `corrupt_host_fraction` of those it receives, so every fault
+the host must survive can be produced. (At 1 % byte errors a 400-byte
+CONFIGURE survives one try in 55, so the host-to-device direction has its own
+knob.)
 
 One thread owns the plant and the pty: it wakes on host bytes (so commands are
 answered at once) and every `poll_s` to forward the plant's telemetry.
@@ -36,7 +39,7 @@ CAPABILITIES = ("telemetry_1khz", "setpoints", "display_angle_deg", "emulated")
 _OUTBUF_LIMIT_BYTES = 64 * 1024  # beyond this telemetry is dropped, never a command reply
 
 
-def _default_plant(seed: int) -> Rig:
+def _default_plant_factory(seed: int) -> Rig:
     from sim import SimRig  # the sim package is written alongside; import late
 
     return SimRig(seed=seed, realtime=True)
@@ -48,19 +51,22 @@ class EmulatedDevice:
         seed: int = 0,
         *,
         corrupt_fraction: float = 0.0,
+        corrupt_host_fraction: float = 0.0,
         protocol_version: tuple[int, int] = wire.PROTOCOL_VERSION,
         name: str = "exo-emulator",
-        plant_factory: Callable[[int], Rig] = _default_plant,
+        plant_factory: Callable[[int], Rig] | None = None,
         poll_s: float = 0.002,
         keep_sent: bool = False,
     ) -> None:
-        if not 0.0 <= corrupt_fraction < 1.0:
-            raise ValueError(f"corrupt_fraction = {corrupt_fraction!r}: accepted 0 to below 1")
+        for label, f in (("corrupt_fraction", corrupt_fraction), ("corrupt_host_fraction", corrupt_host_fraction)):
+            if not 0.0 <= f < 1.0:
+                raise ValueError(f"{label} = {f!r}: accepted 0 to below 1")
         self.seed = seed
         self.corrupt_fraction = corrupt_fraction
+        self.corrupt_host_fraction = corrupt_host_fraction
         self.protocol_version = protocol_version
         self.name = name
-        self._plant_factory = plant_factory
+        self._plant_factory = plant_factory or _default_plant_factory
         self._poll_s = poll_s
         self._rng = random.Random(seed ^ 0x5EED)
         self._dir = Path(tempfile.mkdtemp(prefix="exoconsole-emu-"))
@@ -82,6 +88,7 @@ class EmulatedDevice:
     # --- control, from any thread -----------------------------------------------------------------------------------
     def start(self) -> str:
         """Open the pty and serve in a background thread; returns the path to open."""
+        self._warm_up()
         self._plug()
         self._running = True
         self._thread = threading.Thread(target=self._serve, name="emulated-device", daemon=True)
@@ -126,6 +133,15 @@ class EmulatedDevice:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
+    def _warm_up(self) -> None:
+        """Compile the plant's kernels now: a first configure takes about a second of
+        JIT work, which would stall the device loop and look like a silent device."""
+        spare = self._plant_factory(self.seed)
+        spare.open()
+        spare.configure(RigConfig())
+        spare.samples(timeout_s=0.0)
+        spare.close()
+
     # --- the pty ------------------------------------------------------------------------------------------------------
     def _plug(self) -> None:
         with self._lock:
@@ -154,7 +170,7 @@ class EmulatedDevice:
 
     # --- the firmware -------------------------------------------------------------------------------------------------
     def _boot(self) -> None:
-        self._plant = self._plant_factory(self.seed)
+        self._plant = self._plant_factory(self.seed)  # the same seed after a reset: the same "hardware"
         self._plant.open()
         self.boot_id = self._rng.getrandbits(32)
         self._tx_seq = 0
@@ -245,7 +261,7 @@ class EmulatedDevice:
     def _receive(self, data: bytes) -> None:
         if not data:
             return
-        for frame in self._decoder.feed(self._corrupt(data)):
+        for frame in self._decoder.feed(self._corrupt(data, self.corrupt_host_fraction)):
             self.counters["frames_in"] += 1
             self._handle(frame)
 
@@ -303,7 +319,7 @@ class EmulatedDevice:
     def _send(self, msg: wire.Message) -> None:
         if self._silent or self._master is None:
             return
-        self._outbuf += self._corrupt(wire.encode(msg, self._tx_seq))
+        self._outbuf += self._corrupt(wire.encode(msg, self._tx_seq), self.corrupt_fraction)
         self._tx_seq = (self._tx_seq + 1) & 0xFFFF
         self.counters["frames_out"] += 1
 
@@ -314,13 +330,13 @@ class EmulatedDevice:
             return
         del self._outbuf[:n]
 
-    def _corrupt(self, data: bytes) -> bytes:
-        if self.corrupt_fraction <= 0.0:
+    def _corrupt(self, data: bytes, fraction: float) -> bytes:
+        if fraction <= 0.0:
             return data
         rng = self._rng
         buf = bytearray(data)
         for i in range(len(buf)):
-            if rng.random() < self.corrupt_fraction:
+            if rng.random() < fraction:
                 buf[i] ^= rng.randrange(1, 256)
         return bytes(buf)
 

@@ -18,7 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "for --unplug-s seconds, SIGUSR2 resets the device.")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated plant and participant (default 0)")
     p.add_argument("--corrupt-fraction", type=float, default=0.0, metavar="F",
-                   help="fraction of bytes corrupted in each direction, 0 to below 1 (default 0)")
+                   help="fraction of the bytes the device sends that are corrupted, 0 to below 1 (default 0)")
+    p.add_argument("--corrupt-host-fraction", type=float, default=0.0, metavar="F",
+                   help="fraction of the bytes the device receives that are corrupted (default 0)")
     p.add_argument("--protocol-version", default="%d.%d" % PROTOCOL_VERSION, metavar="MAJOR.MINOR",
                    help="protocol version the device claims (to try a mismatch; default %(default)s)")
     p.add_argument("--unplug-s", type=float, default=2.0, help="how long SIGUSR1 pulls the cable (default 2 s)")
@@ -38,15 +40,17 @@ def _run(args: argparse.Namespace) -> int:
         print(f"exoconsole emulate: --protocol-version {args.protocol_version!r}: accepted MAJOR.MINOR, "
               "each 0 to 255 (e.g. 1.0)", file=sys.stderr)  # fmt: skip
         return 2
-    if not 0.0 <= args.corrupt_fraction < 1.0:
-        print(f"exoconsole emulate: --corrupt-fraction {args.corrupt_fraction!r}: accepted 0 to below 1", file=sys.stderr)
-        return 2
+    for flag, value in (("--corrupt-fraction", args.corrupt_fraction), ("--corrupt-host-fraction", args.corrupt_host_fraction)):
+        if not 0.0 <= value < 1.0:
+            print(f"exoconsole emulate: {flag} {value!r}: accepted 0 to below 1", file=sys.stderr)
+            return 2
     if args.unplug_s <= 0:
         print(f"exoconsole emulate: --unplug-s {args.unplug_s!r}: accepted a positive number of seconds", file=sys.stderr)
         return 2
     from sim.emulator import EmulatedDevice
 
-    device = EmulatedDevice(args.seed, corrupt_fraction=args.corrupt_fraction, protocol_version=version)
+    device = EmulatedDevice(args.seed, corrupt_fraction=args.corrupt_fraction,
+                            corrupt_host_fraction=args.corrupt_host_fraction, protocol_version=version)
     stop = threading.Event()
 
     def unplug_for_a_while(*_: object) -> None:
