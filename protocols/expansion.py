@@ -150,6 +150,8 @@ def expand(
         kind = KINDS[b.trial]
         params = {**params, **kind.derived(params)}
         approach_s = 0.0
+        if b.trial == "rest":
+            angle_deg = protocol.rest_angle_deg
         if kind.start_deg is not None:
             begin_deg = kind.start_deg(params)
             if abs(begin_deg - angle_deg) > APPROACH_MIN_DEG:

@@ -175,3 +175,13 @@ def test_spacing_tables(tmp_path: Path) -> None:
     assert sorted({t.params["target_deg"] for t in p.expand(seed=0).trials}) == [30.0, 60.0, 90.0]
     m = one_problem(tmp_path, GOOD.replace("target_deg = [30, 60]", "target_deg = { linspace = [30, 90] }"))
     assert m["path"] == "blocks[0].reference.target_deg.linspace" and m["problem"] == "wrong form"
+
+
+def test_the_readme_example_protocol_is_valid() -> None:
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme[readme.index("<!-- section: protocols -->"):readme.index("<!-- end: protocols -->")]
+    start = section.index("# my-task.toml")
+    example = section[start:section.index("```", start)]
+    e = parse_protocol(example, "my-task").expand(participant_number=1)
+    assert sorted(e.condition_order) == ["DF", "IF"]
+    assert len([t for t in e.trials if t.kind == "mjt"]) == 12
