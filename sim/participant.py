@@ -4,32 +4,43 @@ The same model is the experimenter's hand on the pendulum bench
 (`pack_participant(..., experimenter_hand=True)`).
 
 Structure (after van der El et al. 2016/2018: a "far-viewpoint" feed-forward on
-the previewed target plus a "near-viewpoint" compensatory feedback on the
-tracking error, both behind the visual-motor delay; and McRuer & Jex 1967 for
-the compensatory loop's crossover behaviour):
+the previewed target plus a compensatory feedback, both behind the
+visual-motor delay; McRuer & Jex 1967 for the compensatory loop's crossover
+behaviour; Gawthrop et al. 2011 for intermittent re-planning):
 
 1. Pursuit (intermittent, re-planned minimum-jerk).  At re-plan instants t_k,
    spaced by a random interval in [replan_min_s, replan_max_s], the person plans
    a fifth-order (minimum-jerk) path from the previous plan's state
    (theta_p, omega_p, alpha_p)(t_k) to the perceived reference at the aim
-   instant  s_k = t_k + horizon_s - (1 - delay_cancel) * delay_s,  i.e. to
-   (r, r', r'')(s_k) + aim error, reached at t_k + horizon_s.  Aiming ahead on
+   instant  s_k = t_k + T - (1 - delay_cancel) * delay_s,  i.e. to
+   (r, r', r'')(s_k) + aim error, reached at t_k + T.  Aiming ahead on
    the preview cancels the person's own lag, but only partly: a residual lag
    (1 - delay_cancel) * delay_s remains.  The person can read the reference only
    up to  t - delay_s + preview_s;  beyond that they extrapolate the last visible
    slope with gain extrapolation_gain (< 1: people under-extrapolate), which is
    what makes tracking worse without preview.
+   The plan's duration is horizon_s, or min_horizon_s when the preview is
+   shorter than that (a target can only be aimed at as far ahead as it shows):
+   T = min(horizon_s, max(min_horizon_s, preview_s)).
    Quintic from (x0, v0, a0) to (xf, vf, af) in T:
        x(u) = x0 + v0 u + a0/2 u^2 + c3 u^3 + c4 u^4 + c5 u^5,
        c3 = (20 dx - (8 vf + 12 v0) T - (3 a0 - af) T^2) / (2 T^3)
        c4 = (-30 dx + (14 vf + 16 v0) T + (3 a0 - 2 af) T^2) / (2 T^4)
        c5 = (12 dx - 6 (vf + v0) T - (a0 - af) T^2) / (2 T^5),   dx = xf - x0.
 
-2. Compensatory (crossover-like) feedback.  The person sees the delayed error
-   e_v(t) = r(t - delay_s) - theta(t - delay_s) and integrates it:
-       dc/dt = crossover_rad_s * e_v(t),      |c| <= correction_max_rad,
-   so that, with the arm acting as a position servo, the loop is
-   omega_c / s * exp(-delay_s s) around crossover (McRuer & Jex 1967).
+2. Compensatory (crossover-like) feedback.  The person sees their own arm,
+   and recalls their intended path (efference copy), delay_s late, and corrects
+   the deviation  e_v(t) = theta_p(t - delay_s) - theta(t - delay_s)  with an
+   integrator plus lead:
+       dc/dt = k_i e_v,    c_set = c + k_i lead_s e_v,    |c|, |c_set| <= correction_max_rad.
+   This is what removes a mismatch between the support the person relies on
+   and the support the rig gives.  k_i follows McRuer & Jex's crossover
+   regression: the person sets it for a phase margin phase_margin_deg of
+       L(jw) = k_i (1 + lead_s jw) / (jw) exp(-jw delay_s) H(jw),
+       H = w_n^2 / (w_n^2 - w^2 + 2j zeta w_n w)   (the arm on its impedance),
+   which puts the crossover at 1.1-4.1 rad/s over the drawn persons
+   (McRuer & Jex 1967: 2-5 rad/s); see `compensatory_gain_rad_s`.  The pursuit
+   lag (1 - delay_cancel) delay_s is not seen as an error: it stays in the RMSE.
 
 3. Execution: an internal inverse model with reliance on the assistance, plus
    the arm's muscular impedance about the set point theta_set = theta_p + c:
@@ -61,12 +72,14 @@ Parameters (per person, drawn uniformly from these ranges by `draw_person`;
 | field | range | unit | source |
 | --- | --- | --- | --- |
 | delay_s | 0.15 - 0.30 | s | visual-motor delay, McRuer & Jex 1967 |
-| delay_cancel | 0.6 - 0.9 | - | fraction of own lag cancelled by aiming ahead; van der El 2016/2018 (residual lag), estimate |
+| delay_cancel | 0.55 - 0.85 | - | fraction of own lag cancelled by aiming ahead; van der El 2016/2018 (residual lag), estimate |
 | horizon_s | 0.4 - 0.7 | s | far-viewpoint look-ahead, van der El 2018 order of magnitude; estimate |
 | replan_min_s / replan_max_s | 0.10 / 0.20 | s | intermittent control interval (brief; Gawthrop et al. 2011 order) |
-| aim_sd_deg | 0.5 - 1.5 | deg | visual estimation error of the aim point, estimate |
+| aim_sd_deg | 0.5 - 2.0 | deg | visual estimation error of the aim point, estimate |
 | extrapolation_gain | 0.4 - 0.8 | - | extrapolation of unseen reference, estimate |
-| crossover_rad_s | 2.0 - 3.5 | rad/s | McRuer & Jex 1967 (2-5 rad/s; the upper part is unstable with 0.3 s delay here) |
+| phase_margin_deg | 45 - 65 | deg | sets k_i (crossover regression, McRuer & Jex 1967); estimate |
+| lead_s | 0.10 - 0.20 | s | lead of the compensatory loop, estimate |
+| min_horizon_s | 0.20 - 0.30 | s | shortest corrective sub-movement, estimate |
 | inertia_error | -0.15 - +0.15 | - | internal-model error of J, estimate |
 | gravity_error | -0.10 - +0.10 | - | internal-model error of G, estimate |
 | omega_n_rad_s | 6 - 9 | rad/s | arm impedance: shoulder stiffness about 10-30 N m/rad at 0.35 kg m^2, estimate |
@@ -114,7 +127,7 @@ P_REPLAN_MIN_S = 4
 P_REPLAN_MAX_S = 5
 P_AIM_SD_RAD = 6
 P_EXTRAP_GAIN = 7
-P_CROSSOVER_RAD_S = 8
+P_COMP_GAIN_RAD_S = 8
 P_INERTIA_HAT = 9
 P_GRAVITY_HAT_NM = 10
 P_STIFFNESS_NM_RAD = 11
@@ -135,7 +148,8 @@ P_TORQUE_MAX_NM = 25
 P_CORRECTION_MAX_RAD = 26
 P_EXPERIMENTER_HAND = 27
 P_LEAD_S = 28
-N_PARAMS = 29
+P_MIN_HORIZON_S = 29
+N_PARAMS = 30
 
 # ---- p_state layout --------------------------------------------------------
 S_STARTED = 0
@@ -152,11 +166,16 @@ S_BUF_W = 15  # number of samples written
 S_BUF_R = 16  # index (count) of the newest sample not newer than t - delay
 S_LAST_TORQUE = 17
 S_CORR_SET = 18  # correction applied to the set point: integral + lead
-S_HEADER = 19
+S_DT_CACHED = 19
+S_LEARN_GAIN = 20
+S_NOISE_POLE = 21
+S_NOISE_GAIN = 22
+S_HEADER = 23
 BUFFER_LEN = 1024
 S_BUF_T = S_HEADER
 S_BUF_ANGLE = S_HEADER + BUFFER_LEN
-N_STATE = S_HEADER + 2 * BUFFER_LEN
+S_BUF_PLAN = S_HEADER + 2 * BUFFER_LEN
+N_STATE = S_HEADER + 3 * BUFFER_LEN
 
 
 @dataclass(frozen=True)
@@ -167,13 +186,14 @@ class PersonParams:
     """
 
     delay_s: float = 0.22
-    delay_cancel: float = 0.82
+    delay_cancel: float = 0.7
     horizon_s: float = 0.55
+    min_horizon_s: float = 0.25
     replan_min_s: float = 0.10
     replan_max_s: float = 0.20
-    aim_sd_deg: float = 1.0
+    aim_sd_deg: float = 1.25
     extrapolation_gain: float = 0.6
-    crossover_rad_s: float = 2.2
+    phase_margin_deg: float = 55.0
     lead_s: float = 0.15
     inertia_error: float = 0.0
     gravity_error: float = 0.0
@@ -196,11 +216,12 @@ class PersonParams:
 # (low, high) of the uniform draw per person; fields not listed are fixed.
 PERSON_RANGES: dict[str, tuple[float, float]] = {
     "delay_s": (0.15, 0.30),
-    "delay_cancel": (0.7, 0.95),
+    "delay_cancel": (0.55, 0.85),
     "horizon_s": (0.4, 0.7),
-    "aim_sd_deg": (0.5, 1.5),
+    "min_horizon_s": (0.2, 0.3),
+    "aim_sd_deg": (0.5, 2.0),
     "extrapolation_gain": (0.4, 0.8),
-    "crossover_rad_s": (1.5, 3.0),
+    "phase_margin_deg": (45.0, 65.0),
     "lead_s": (0.1, 0.2),
     "inertia_error": (-0.15, 0.15),
     "gravity_error": (-0.10, 0.10),
@@ -265,7 +286,7 @@ def pack_participant(
     p[P_REPLAN_MAX_S] = person.replan_max_s
     p[P_AIM_SD_RAD] = math.radians(person.aim_sd_deg)
     p[P_EXTRAP_GAIN] = person.extrapolation_gain
-    p[P_CROSSOVER_RAD_S] = person.crossover_rad_s
+    p[P_COMP_GAIN_RAD_S] = compensatory_gain_rad_s(person)[0]
     p[P_INERTIA_HAT] = j_hat
     p[P_GRAVITY_HAT_NM] = gravity_torque_max_nm * (1.0 + person.gravity_error)
     p[P_STIFFNESS_NM_RAD] = k
@@ -286,7 +307,41 @@ def pack_participant(
     p[P_CORRECTION_MAX_RAD] = math.radians(person.correction_max_deg)
     p[P_EXPERIMENTER_HAND] = 1.0 if experimenter_hand else 0.0
     p[P_LEAD_S] = person.lead_s
+    p[P_MIN_HORIZON_S] = person.min_horizon_s
     return p
+
+
+def compensatory_gain_rad_s(person: PersonParams) -> tuple[float, float]:
+    """Integrator gain of the compensatory loop and the crossover frequency it gives.
+
+    Crossover regression (McRuer & Jex 1967): the operator sets the gain so the
+    open loop keeps a phase margin.  The loop is
+        L(jw) = k_i (1 + T_L jw) / (jw) * exp(-jw delay_s) * H(jw),
+        H(jw) = w_n^2 / (w_n^2 - w^2 + 2j zeta w_n w)   (the arm on its impedance),
+    and w_x solves  arg L(j w_x) = -180 deg + phase_margin_deg;  k_i = 1 / |L(j w_x) / k_i|.
+    Returns (k_i in rad/s per rad of error, w_x in rad/s).
+    """
+    wn, zeta, lead, delay = person.omega_n_rad_s, person.zeta, person.lead_s, person.delay_s
+
+    def shape(w: float) -> complex:
+        h = wn * wn / complex(wn * wn - w * w, 2.0 * zeta * wn * w)
+        return complex(1.0, lead * w) / complex(0.0, w) * complex(math.cos(w * delay), -math.sin(w * delay)) * h
+
+    def phase_deg(w: float) -> float:
+        # unwrapped: each factor's phase added separately
+        h_phase = math.atan2(2.0 * zeta * wn * w, wn * wn - w * w)
+        return math.degrees(-math.pi / 2 + math.atan(lead * w) - w * delay - h_phase)
+
+    target = -180.0 + person.phase_margin_deg
+    lo, hi = 1e-3, 50.0
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if phase_deg(mid) > target:
+            lo = mid
+        else:
+            hi = mid
+    w_x = 0.5 * (lo + hi)
+    return 1.0 / abs(shape(w_x)), w_x
 
 
 def set_expected_support(p_params: np.ndarray, support: float) -> None:
@@ -380,7 +435,8 @@ def _set_quintic(st: np.ndarray, t0: float, big_t: float, x0: float, v0: float, 
 def _replan(p: np.ndarray, st: np.ndarray, t_s: float, ref_t_s: np.ndarray, ref_angle_rad: np.ndarray,
             u_interval: float, z_aim: float) -> None:
     x0, v0, a0 = _plan_eval(st, t_s)
-    horizon = p[P_HORIZON_S]
+    # A target can only be aimed at as far ahead as it is shown.
+    horizon = min(p[P_HORIZON_S], max(p[P_MIN_HORIZON_S], p[P_PREVIEW_S]))
     if ref_t_s.shape[0] == 0:
         xf = x0
         vf = 0.0
@@ -391,9 +447,9 @@ def _replan(p: np.ndarray, st: np.ndarray, t_s: float, ref_t_s: np.ndarray, ref_
         s_vis = t_s - delay + p[P_PREVIEW_S]
         g = p[P_EXTRAP_GAIN]
         h = 0.04
-        rm = _perceived_ref(ref_t_s, ref_angle_rad, s - h, s_vis, g, horizon + delay)
-        r0 = _perceived_ref(ref_t_s, ref_angle_rad, s, s_vis, g, horizon + delay)
-        rp = _perceived_ref(ref_t_s, ref_angle_rad, s + h, s_vis, g, horizon + delay)
+        rm = _perceived_ref(ref_t_s, ref_angle_rad, s - h, s_vis, g, delay)
+        r0 = _perceived_ref(ref_t_s, ref_angle_rad, s, s_vis, g, delay)
+        rp = _perceived_ref(ref_t_s, ref_angle_rad, s + h, s_vis, g, delay)
         xf = r0 + p[P_AIM_SD_RAD] * z_aim
         vf = (rp - rm) / (2.0 * h)
         af = (rp - 2.0 * r0 + rm) / (h * h)
@@ -423,6 +479,8 @@ def _restart(p: np.ndarray, st: np.ndarray, t_s: float, angle_rad: float, angula
     st[S_CORR] = 0.0
     st[S_CORR_SET] = 0.0
     st[S_NEXT_REPLAN] = t_s
+    st[S_BUF_W] = 0.0  # forget the delay line: it held another mode's samples
+    st[S_BUF_R] = 0.0
 
 
 @njit(cache=True)
@@ -441,8 +499,7 @@ def participant_torque_nm(p_params: np.ndarray, p_state: np.ndarray, t_s: float,
         st[S_T_LAST] = t_s
         st[S_SUPPORT] = p[P_EXPECTED_SUPPORT]
         st[S_NOISE] = 0.0
-        st[S_BUF_W] = 0.0
-        st[S_BUF_R] = 0.0
+        st[S_DT_CACHED] = -1.0
         st[S_WAS_RELAXED] = 1.0 if relaxed else 0.0
         _restart(p, st, t_s, angle_rad, angular_velocity_rad_s)
     dt = t_s - st[S_T_LAST]
@@ -450,33 +507,20 @@ def participant_torque_nm(p_params: np.ndarray, p_state: np.ndarray, t_s: float,
         dt = 0.0
     st[S_T_LAST] = t_s
 
-    # Delay line of the perceived own angle (visual / proprioceptive, delay_s behind).
-    w = int(st[S_BUF_W])
-    slot = w % BUFFER_LEN
-    st[S_BUF_T + slot] = t_s
-    st[S_BUF_ANGLE + slot] = angle_rad
-    w += 1
-    st[S_BUF_W] = w
-    r = int(st[S_BUF_R])
-    if r < w - BUFFER_LEN + 1:
-        r = w - BUFFER_LEN + 1
-    t_seen = t_s - p[P_DELAY_S]
-    while r + 1 < w and st[S_BUF_T + (r + 1) % BUFFER_LEN] <= t_seen:
-        r += 1
-    st[S_BUF_R] = r
-    angle_seen = st[S_BUF_ANGLE + r % BUFFER_LEN]
+    if dt != st[S_DT_CACHED]:  # the call rate is steady: recompute the filter poles only when it changes
+        st[S_DT_CACHED] = dt
+        tau_learn = p[P_SUPPORT_LEARN_TAU_S]
+        st[S_LEARN_GAIN] = 1.0 - math.exp(-dt / tau_learn) if tau_learn > 0.0 else 1.0
+        tau_n = p[P_NOISE_TAU_S]
+        a_n = math.exp(-dt / tau_n) if tau_n > 0.0 else 0.0
+        st[S_NOISE_POLE] = a_n
+        st[S_NOISE_GAIN] = math.sqrt(1.0 - a_n * a_n)
 
     # Learned reliance on the support.
-    tau_learn = p[P_SUPPORT_LEARN_TAU_S]
-    if tau_learn > 0.0:
-        st[S_SUPPORT] += (p[P_EXPECTED_SUPPORT] - st[S_SUPPORT]) * (1.0 - math.exp(-dt / tau_learn))
-    else:
-        st[S_SUPPORT] = p[P_EXPECTED_SUPPORT]
+    st[S_SUPPORT] += (p[P_EXPECTED_SUPPORT] - st[S_SUPPORT]) * st[S_LEARN_GAIN]
 
     # Motor-noise process (unit variance, low-passed).
-    tau_n = p[P_NOISE_TAU_S]
-    a_n = math.exp(-dt / tau_n) if tau_n > 0.0 else 0.0
-    st[S_NOISE] = a_n * st[S_NOISE] + math.sqrt(1.0 - a_n * a_n) * noise[0]
+    st[S_NOISE] = st[S_NOISE_POLE] * st[S_NOISE] + st[S_NOISE_GAIN] * noise[0]
 
     g_sin = p[P_GRAVITY_HAT_NM] * math.sin(angle_rad)
     if relaxed:
@@ -486,26 +530,36 @@ def participant_torque_nm(p_params: np.ndarray, p_state: np.ndarray, t_s: float,
         if st[S_WAS_RELAXED] != 0.0:
             st[S_WAS_RELAXED] = 0.0
             _restart(p, st, t_s, angle_rad, angular_velocity_rad_s)
-        # Compensatory loop on the delayed error.
-        if ref_t_s.shape[0] > 0 and w > 1:
-            e_seen = _ref_at(ref_t_s, ref_angle_rad, t_seen) - angle_seen
-            c = st[S_CORR] + p[P_CROSSOVER_RAD_S] * e_seen * dt
-            cmax = p[P_CORRECTION_MAX_RAD]
-            if c > cmax:
-                c = cmax
-            elif c < -cmax:
-                c = -cmax
-            st[S_CORR] = c
-            c_set = c + p[P_CROSSOVER_RAD_S] * p[P_LEAD_S] * e_seen
-            if c_set > cmax:
-                c_set = cmax
-            elif c_set < -cmax:
-                c_set = -cmax
-            st[S_CORR_SET] = c_set
         if t_s >= st[S_NEXT_REPLAN]:
             u_interval = 0.5 * (1.0 + math.erf(noise[1] / math.sqrt(2.0)))
             _replan(p, st, t_s, ref_t_s, ref_angle_rad, u_interval, noise[2])
         x_p, v_p, a_p = _plan_eval(st, t_s)
+
+        # Delay line: the person sees their own arm, and recalls their plan, delay_s late.
+        w = int(st[S_BUF_W])
+        slot = w % BUFFER_LEN
+        st[S_BUF_T + slot] = t_s
+        st[S_BUF_ANGLE + slot] = angle_rad
+        st[S_BUF_PLAN + slot] = x_p
+        w += 1
+        st[S_BUF_W] = w
+        r = int(st[S_BUF_R])
+        if r < w - BUFFER_LEN + 1:
+            r = w - BUFFER_LEN + 1
+        t_seen = t_s - p[P_DELAY_S]
+        while r + 1 < w and st[S_BUF_T + (r + 1) % BUFFER_LEN] <= t_seen:
+            r += 1
+        st[S_BUF_R] = r
+        e_seen = st[S_BUF_PLAN + r % BUFFER_LEN] - st[S_BUF_ANGLE + r % BUFFER_LEN]
+
+        # Compensatory loop: integral plus lead on the seen deviation from the plan.
+        cmax = p[P_CORRECTION_MAX_RAD]
+        c = st[S_CORR] + p[P_COMP_GAIN_RAD_S] * e_seen * dt
+        c = min(max(c, -cmax), cmax)
+        st[S_CORR] = c
+        c_set = c + p[P_COMP_GAIN_RAD_S] * p[P_LEAD_S] * e_seen
+        st[S_CORR_SET] = min(max(c_set, -cmax), cmax)
+
         tau_vol = (p[P_INERTIA_HAT] * a_p + (1.0 - st[S_SUPPORT]) * g_sin
                    + p[P_STIFFNESS_NM_RAD] * (x_p + st[S_CORR_SET] - angle_rad)
                    + p[P_DAMPING_NMS_RAD] * (v_p - angular_velocity_rad_s))

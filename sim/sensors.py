@@ -198,7 +198,9 @@ N_LOAD_CELL_PARAMS = 5
 LS_STARTED = 0
 LS_T_LAST = 1
 LS_FILTERED_N = 2
-N_LOAD_CELL_STATE = 3
+LS_DT_CACHED = 3
+LS_GAIN = 4
+N_LOAD_CELL_STATE = 5
 
 
 def pack_load_cell(
@@ -244,7 +246,10 @@ def load_cell_step(lc_params: np.ndarray, lc_state: np.ndarray, t_s: float, forc
         st[LS_T_LAST] = t_s
     dt = t_s - st[LS_T_LAST]
     if dt > 0.0:
-        st[LS_FILTERED_N] += (1.0 - math.exp(-2.0 * math.pi * p[L_BANDWIDTH_HZ] * dt)) * (force_n - st[LS_FILTERED_N])
+        if dt != st[LS_DT_CACHED]:
+            st[LS_DT_CACHED] = dt
+            st[LS_GAIN] = 1.0 - math.exp(-2.0 * math.pi * p[L_BANDWIDTH_HZ] * dt)
+        st[LS_FILTERED_N] += st[LS_GAIN] * (force_n - st[LS_FILTERED_N])
     st[LS_T_LAST] = t_s
     y = st[LS_FILTERED_N] + p[L_OFFSET_N] + p[L_NOISE_SD_N] * noise[0]
     r = p[L_RANGE_N]
