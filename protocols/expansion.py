@@ -10,6 +10,9 @@ import secrets
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Sequence
 
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
 from protocols import trajectories as tj
 from protocols.randomisation import condition_order, shuffled, stream
 from protocols.trial import KINDS, Trial
@@ -42,6 +45,22 @@ class ExpandedProtocol:
             "total_duration_s": self.total_duration_s,
             "trials": [t.to_json() for t in self.trials],
         }
+
+    def reference_at(self, t_s: ArrayLike) -> NDArray[np.float64]:
+        """Each time's reference from the trial running then (`t_s` from the session start),
+        in that trial's unit (see `Trial.reference`); NaN before the first and after the last
+        trial. Lets a preview look past the end of the current trial."""
+        t = np.asarray(t_s, dtype=np.float64)
+        out = np.full(t.shape, np.nan)
+        if not self.trials:
+            return out
+        starts = np.array([tr.start_s for tr in self.trials])
+        idx = np.searchsorted(starts, t, side="right") - 1
+        inside = (idx >= 0) & (t < self.total_duration_s)
+        for i in np.unique(idx[inside]):
+            sel = inside & (idx == i)
+            out[sel] = self.trials[i].reference_at(t[sel] - self.trials[i].start_s)
+        return out
 
     def trial_at(self, t_s: float) -> Trial | None:
         """The trial running `t_s` seconds into the session (None before or after)."""

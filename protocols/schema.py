@@ -27,6 +27,7 @@ CONDITIONS = ("unpowered", "DF", "DFF", "IF")
 BLOCK_CONTROLLERS = ("position", "speed", "open_force")
 SCOPES = ("once", "each_condition")
 SPACINGS = ("linspace", "logspace")
+MAX_COUNT = 10_000  # repetitions, cycles, spaced values: beyond this a file is a mistake, not a session
 
 TOP_KEYS = ("description", "kind", "end_effector", "preview_s", "assistance", "seed", "rest_angle_deg",
             "approach_speed_deg_s", "conditions", "blocks")
@@ -189,7 +190,7 @@ class _Checker:
             "positive": v > 0,
             "nonneg": v >= 0,
             "speed": 0 < v <= MAX_CABLE_SPEED_M_S,
-            "count": v >= 1,
+            "count": 1 <= v <= MAX_COUNT,
             "int": v >= 0,
             "seed": v >= 0,
             "fraction": 0 <= v <= 1,
@@ -206,7 +207,7 @@ _ACCEPTED = {
     "positive": "a number > 0",
     "nonneg": "a number >= 0",
     "speed": f"a speed > 0 and <= {MAX_CABLE_SPEED_M_S:g} m/s",
-    "count": "a whole number >= 1",
+    "count": f"a whole number from 1 to {MAX_COUNT}",
     "int": "a whole number >= 0",
     "seed": "a whole number >= 0",
     "fraction": "a fraction from 0 to 1",
@@ -256,9 +257,9 @@ def _spaced(c: _Checker, v: dict[str, Any], path: str, check: str) -> list[Any] 
             c.bad(path, "a spacing table needs exactly one key", v, "{linspace = [first, last, count]} or {logspace = ...}")
         return None
     how, arg = next(iter(v.items()))
-    accepted = "[first, last, count] with count a whole number >= 2"
+    accepted = f"[first, last, count] with count a whole number from 2 to {MAX_COUNT}"
     if not (isinstance(arg, list) and len(arg) == 3 and _is_number(arg[0]) and _is_number(arg[1])
-            and isinstance(arg[2], int) and not isinstance(arg[2], bool) and arg[2] >= 2):
+            and isinstance(arg[2], int) and not isinstance(arg[2], bool) and 2 <= arg[2] <= MAX_COUNT):
         c.bad(f"{path}.{how}", "wrong form", arg, accepted)
         return None
     first, last, n = float(arg[0]), float(arg[1]), int(arg[2])

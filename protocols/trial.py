@@ -239,6 +239,9 @@ class Trial:
     def __post_init__(self) -> None:
         object.__setattr__(self, "params", MappingProxyType(dict(self.params)))
 
+    def __hash__(self) -> int:  # params is a read-only mapping, which does not hash itself
+        return hash((self.index, self.block, self.kind, self.start_s, self.duration_s))
+
     @property
     def end_s(self) -> float:
         return self.start_s + self.duration_s

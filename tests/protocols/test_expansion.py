@@ -170,3 +170,16 @@ def test_every_combination_of_inputs_is_deterministic() -> None:
         if participant is None and seed is None:
             continue
         assert p.expand(participant, seed).to_json() == p.expand(participant, seed).to_json()
+
+
+def test_session_reference_reaches_into_the_next_trial() -> None:
+    import numpy as np
+
+    e = load_protocol("mjt").expand(seed=2)
+    a, b = e.trials[0], e.trials[1]
+    t = np.array([-0.5, a.start_s + 1.0, b.start_s + 0.5, e.total_duration_s + 0.1])
+    ref = e.reference_at(t)
+    assert np.isnan(ref[0]) and np.isnan(ref[-1])
+    assert ref[1] == a.reference_at(np.array([1.0]))[0]
+    assert ref[2] == b.reference_at(np.array([0.5]))[0]
+    assert len({a, b, a}) == 2  # trials hash

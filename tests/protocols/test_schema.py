@@ -185,3 +185,8 @@ def test_the_readme_example_protocol_is_valid() -> None:
     e = parse_protocol(example, "my-task").expand(participant_number=1)
     assert sorted(e.condition_order) == ["DF", "IF"]
     assert len([t for t in e.trials if t.kind == "mjt"]) == 12
+
+
+def test_absurd_repetitions_are_refused(tmp_path: Path) -> None:
+    m = one_problem(tmp_path, GOOD.replace("repetitions = 2", "repetitions = 1000000000"))
+    assert m["path"] == "blocks[0].repetitions" and "10000" in m["accepted"]
