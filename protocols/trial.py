@@ -7,7 +7,6 @@ uses them to compute durations, and `Trial.reference_at` evaluates them.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, Callable, Mapping
@@ -280,7 +279,3 @@ class Trial:
             duration_s=float(d["duration_s"]), analysed_from_s=float(d["analysed_from_s"]),
             preview_s=float(d["preview_s"]), params=params,
         )
-
-
-def is_finite_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
