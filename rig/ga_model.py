@@ -15,6 +15,10 @@ triangle shoulder centre C - guide tip - tether point)::
     rho = arccos((b + a cos(psi)) / L)
     F_ref = tau_max sin(theta) / (b sqrt(1 - (b + a cos(psi))^2 / L^2))
 
+The code evaluates ``sin(rho)`` as ``a |sin(psi)| / L`` (law of sines in the
+same triangle), identical to ``sqrt(1 - cos(rho)^2)`` but free of its
+cancellation near ``psi = 0``.
+
 (``a``: C to the guide's distal tip, ``b``: C to the tether point, ``phi``:
 angle between the vertical through C and the line C -> guide tip; DESIGN.md
 "Gravity-assistance (G/A) estimator", after the source study.)
@@ -219,9 +223,9 @@ def geometric_force_n(theta_rad: float, tau_max_nm: float, a_m: float, b_m: floa
     length_sq = a_m * a_m + b_m * b_m + 2.0 * a_m * b_m * cos_psi
     if length_sq <= _MIN_POSITIVE:
         return 0.0
-    cos_rho = (b_m + a_m * cos_psi) / math.sqrt(length_sq)
-    sin_rho = math.sqrt(max(0.0, 1.0 - cos_rho * cos_rho))
-    moment_arm_m = b_m * sin_rho
+    # sin(rho) = a |sin(psi)| / L (law of sines), the same as sqrt(1 - cos(rho)^2)
+    # without its cancellation near psi = 0, where cos(rho) -> 1
+    moment_arm_m = b_m * a_m * abs(math.sin(phi_rad + theta_rad)) / math.sqrt(length_sq)
     if moment_arm_m <= _MIN_MOMENT_ARM_M:
         return 0.0
     return tau_max_nm * math.sin(theta_rad) / moment_arm_m
@@ -274,8 +278,7 @@ def geometric_force_n_array(theta_rad: np.ndarray, tau_max_nm: float, geometry: 
     cos_psi = np.cos(geometry.phi_rad + theta)
     length_sq = a * a + b * b + 2.0 * a * b * cos_psi
     with np.errstate(divide="ignore", invalid="ignore"):
-        cos_rho = (b + a * cos_psi) / np.sqrt(np.maximum(length_sq, _MIN_POSITIVE))
-        moment_arm_m = b * np.sqrt(np.maximum(0.0, 1.0 - cos_rho * cos_rho))
+        moment_arm_m = b * a * np.abs(np.sin(geometry.phi_rad + theta)) / np.sqrt(np.maximum(length_sq, _MIN_POSITIVE))
         valid = (length_sq > _MIN_POSITIVE) & (moment_arm_m > _MIN_MOMENT_ARM_M)
         force = np.where(valid, tau_max_nm * np.sin(theta) / np.where(valid, moment_arm_m, 1.0), 0.0)
     return force
