@@ -72,7 +72,7 @@ Parameters (per person, drawn uniformly from these ranges by `draw_person`;
 | field | range | unit | source |
 | --- | --- | --- | --- |
 | delay_s | 0.15 - 0.30 | s | visual-motor delay, McRuer & Jex 1967 |
-| delay_cancel | 0.55 - 0.85 | - | fraction of own lag cancelled by aiming ahead; van der El 2016/2018 (residual lag), estimate |
+| delay_cancel | 0.5 - 0.8 | - | fraction of own lag cancelled by aiming ahead; van der El 2016/2018 (residual lag), estimate |
 | horizon_s | 0.4 - 0.7 | s | far-viewpoint look-ahead, van der El 2018 order of magnitude; estimate |
 | replan_min_s / replan_max_s | 0.10 / 0.20 | s | intermittent control interval (brief; Gawthrop et al. 2011 order) |
 | aim_sd_deg | 0.5 - 2.0 | deg | visual estimation error of the aim point, estimate |
@@ -186,12 +186,12 @@ class PersonParams:
     """
 
     delay_s: float = 0.22
-    delay_cancel: float = 0.7
+    delay_cancel: float = 0.65
     horizon_s: float = 0.55
     min_horizon_s: float = 0.25
     replan_min_s: float = 0.10
     replan_max_s: float = 0.20
-    aim_sd_deg: float = 1.25
+    aim_sd_deg: float = 0.65
     extrapolation_gain: float = 0.6
     phase_margin_deg: float = 55.0
     lead_s: float = 0.15
@@ -199,8 +199,8 @@ class PersonParams:
     gravity_error: float = 0.0
     omega_n_rad_s: float = 7.5
     zeta: float = 0.65
-    noise_sdn: float = 0.07
-    noise_const_nm: float = 0.10
+    noise_sdn: float = 0.05
+    noise_const_nm: float = 0.065
     noise_tau_s: float = 0.045
     support_learn_tau_s: float = 12.0
     relaxed_help: float = 0.04
@@ -216,10 +216,10 @@ class PersonParams:
 # (low, high) of the uniform draw per person; fields not listed are fixed.
 PERSON_RANGES: dict[str, tuple[float, float]] = {
     "delay_s": (0.15, 0.30),
-    "delay_cancel": (0.55, 0.85),
+    "delay_cancel": (0.5, 0.8),
     "horizon_s": (0.4, 0.7),
     "min_horizon_s": (0.2, 0.3),
-    "aim_sd_deg": (0.5, 2.0),
+    "aim_sd_deg": (0.3, 1.0),
     "extrapolation_gain": (0.4, 0.8),
     "phase_margin_deg": (45.0, 65.0),
     "lead_s": (0.1, 0.2),
@@ -227,8 +227,8 @@ PERSON_RANGES: dict[str, tuple[float, float]] = {
     "gravity_error": (-0.10, 0.10),
     "omega_n_rad_s": (6.0, 9.0),
     "zeta": (0.5, 0.8),
-    "noise_sdn": (0.04, 0.10),
-    "noise_const_nm": (0.05, 0.15),
+    "noise_sdn": (0.03, 0.07),
+    "noise_const_nm": (0.03, 0.10),
     "noise_tau_s": (0.03, 0.06),
     "support_learn_tau_s": (5.0, 20.0),
     "relaxed_help": (0.0, 0.08),
