@@ -83,4 +83,7 @@ def _run(args: argparse.Namespace) -> int:
     finally:
         stop.set()
         device.stop()
+        c = device.counters
+        print(f"served: frames in {c['frames_in']}, out {c['frames_out']}, telemetry dropped {c['telemetry_dropped']}, "
+              f"watchdog trips {c['watchdog_trips']}, resets {c['resets']}", flush=True)  # fmt: skip
     return 0
