@@ -1,10 +1,11 @@
 """Reading session archives (MCAP, format in `console/ARCHIVE.md`), complete or salvaged.
 
-One path reads both: the mcap stream reader walks the file's records in file
-order, which is the only way to recover a file that was killed before its
-summary was written (the seeking reader returns nothing for such a file). Chunk
-contents are parsed here rather than record by record through the library,
-because a session holds about a million small messages.
+One path reads both: records are walked in file order, as the mcap stream
+reader does, which is the only way to recover a file that was killed before its
+summary was written (the seeking reader returns nothing for such a file); the
+library's record classes parse each record. Message indexes are skipped and
+chunk contents parsed here, because a session holds about a million small
+messages; the console's fixed-layout JSON telemetry is decoded with numpy.
 
     arc = read_archive("P03_suit-study_20260101-120000.mcap")
     arc.telemetry["force_n"], arc.events[0]["type"], arc.complete
@@ -12,6 +13,7 @@ because a session holds about a million small messages.
 from __future__ import annotations
 
 import json
+import re
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -23,8 +25,8 @@ import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Attachment, Channel, Chunk, Metadata, Schema
+from mcap.opcode import Opcode
 
 TELEMETRY_COLUMNS = (
     "t_us", "seq", "angle_deg", "angular_velocity_deg_s", "force_n", "force_ref_n", "command_force_n",
@@ -33,6 +35,7 @@ TELEMETRY_COLUMNS = (
 REFERENCE_COLUMNS = ("t_us", "trial_index", "angle_deg", "force_n", "cable_speed_m_s")
 _INTEGER_COLUMNS = {"t_us", "seq", "status", "faults", "trial_index"}
 _MESSAGE_OPCODE = 0x05
+_MAGIC = b"\x89MCAP0\r\n"
 
 
 class ArchiveError(Exception):
@@ -125,8 +128,52 @@ def _take(record: Any, raw: RawArchive) -> None:
         raw.metadata_records.append((record.name, dict(record.metadata)))
     elif isinstance(record, Attachment):
         raw.attachment_records.append((record.name, record.media_type, bytes(record.data), record.log_time))
-    elif isinstance(record, Message):
-        raw.messages.append((record.channel_id, record.log_time, record.data))
+
+
+def _walk_records(f: Any, raw: RawArchive) -> None:
+    """Read records in file order (what the mcap stream reader does), skipping the message
+    indexes, which a reader in file order does not need. Raises at a torn end."""
+    unpack_head = struct.Struct("<BQ").unpack
+    seen_data_end = False
+    while True:
+        head = f.read(9)
+        if len(head) < 9:
+            raise EOFError("file ends inside a record header")
+        op, length = unpack_head(head)
+        if op == Opcode.MESSAGE_INDEX:
+            f.seek(length, 1)
+            continue
+        if length > 1 << 32:
+            raise ValueError(f"record length {length} is implausible")
+        body = f.read(length)
+        if len(body) < length:
+            raise EOFError("file ends inside a record")
+        if op == Opcode.FOOTER:
+            raw.complete = True
+            return
+        if op == Opcode.DATA_END:
+            seen_data_end = True
+            continue
+        if seen_data_end:
+            continue  # the summary repeats what the data section held
+        if op == Opcode.MESSAGE:  # outside chunks (files written without chunking)
+            cid, _seq, log_time = struct.unpack_from("<HIQ", body)
+            raw.messages.append((cid, log_time, body[22:]))
+            continue
+        reader = _RECORD_READERS.get(op)
+        if reader is None:
+            continue
+        record = reader(ReadDataStream(BytesIO(body)))
+        if isinstance(record, Chunk):
+            _parse_chunk(record, raw)
+        else:
+            _take(record, raw)
+
+
+_RECORD_READERS = {
+    Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: Channel.read, Opcode.CHUNK: Chunk.read,
+    Opcode.METADATA: Metadata.read, Opcode.ATTACHMENT: Attachment.read,
+}  # fmt: skip
 
 
 def read_raw(path: Path | str) -> RawArchive:
@@ -139,41 +186,77 @@ def read_raw(path: Path | str) -> RawArchive:
     except OSError as e:
         raise ArchiveError(f"cannot open archive {path}: {e.strerror or e}") from e
     raw = RawArchive(path=path, complete=False, note="")
-    seen_data_end = False
     with f:
         head = f.read(8)
-        if head != b"\x89MCAP0\r\n":
+        if head != _MAGIC:
             raise ArchiveError(f"{path} is not an MCAP archive (its first bytes are {head[:8]!r})")
-        f.seek(0)
-        reader = StreamReader(f, emit_chunks=True, record_size_limit=1 << 31)
         try:
-            for record in reader.records:
-                if isinstance(record, Chunk):
-                    _parse_chunk(record, raw)
-                elif isinstance(record, DataEnd):
-                    seen_data_end = True
-                elif isinstance(record, Footer):
-                    raw.complete = True
-                elif not seen_data_end:
-                    _take(record, raw)
+            _walk_records(f, raw)
         except ArchiveError:
             raise
         except (McapError, EOFError, ValueError, struct.error, zstandard.ZstdError, MemoryError) as e:
-            what = type(e).__name__
             raw.note = (
                 f"salvaged: the file ends without a summary (killed or disk full); "
-                f"kept {raw.chunks} complete chunks, {len(raw.messages)} messages, and dropped the torn end ({what})"
+                f"kept {raw.chunks} complete chunks, {len(raw.messages)} messages, and dropped the torn end ({e})"
             )
     if raw.complete:
         raw.note = "complete"
-    elif not raw.note:
-        raw.note = f"salvaged: no summary or footer; kept {raw.chunks} complete chunks, {len(raw.messages)} messages"
     return raw
+
+
+_SLOT = re.compile(rb'"([A-Za-z0-9_]+)":( *-?[0-9]+)(?:e-([0-9]+))?(?=[,}])')
+
+
+def _fixed_columns(datas: list[bytes], names: tuple[str, ...]) -> dict[str, np.ndarray] | None:
+    """Decode equally long messages whose numbers sit in the same columns (as the console's
+    writer makes them) with numpy; None when they are not like that (then json decodes them)."""
+    first = datas[0]
+    n, length = len(datas), len(first)
+    slots = [(m.group(1).decode(), m.start(2), m.end(2), int(m.group(3) or 0)) for m in _SLOT.finditer(first)]
+    if not slots or any(len(d) != length for d in datas):
+        return None
+    block = np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(n, length)
+    fixed = np.ones(length, dtype=bool)
+    for _, a, b, _ in slots:
+        fixed[a:b] = False
+    if not np.all(block[:, fixed] == block[0, fixed]):
+        return None
+    cols: dict[str, np.ndarray] = {}
+    for name, a, b, exp in slots:
+        chars = block[:, a:b]
+        is_digit = (chars >= 48) & (chars <= 57)
+        if not np.all(is_digit | (chars == 32) | (chars == 45)):
+            return None
+        digits = np.where(is_digit, chars - 48, 0).astype(np.int64)
+        weights = 10 ** np.arange(b - a - 1, -1, -1, dtype=np.int64)
+        value = digits @ weights * np.where((chars == 45).any(axis=1), -1, 1)
+        cols[name] = value if exp == 0 else value / 10.0**exp
+    out: dict[str, np.ndarray] = {}
+    for k in names:
+        if k in _INTEGER_COLUMNS:
+            out[k] = cols[k].astype(np.int64) if k in cols else np.full(n, -1, dtype=np.int64)
+        else:
+            out[k] = cols[k].astype(np.float64) if k in cols else np.full(n, np.nan)
+    return out
 
 
 def _columns(datas: list[bytes], names: tuple[str, ...]) -> dict[str, np.ndarray]:
     if not datas:
         return {k: np.zeros(0, dtype=np.int64 if k in _INTEGER_COLUMNS else np.float64) for k in names}
+    # Group messages by length: the console writes fixed-layout JSON, decoded with numpy.
+    by_len: dict[int, list[int]] = {}
+    for i, d in enumerate(datas):
+        by_len.setdefault(len(d), []).append(i)
+    if len(by_len) <= 8:
+        parts = []
+        for idx in by_len.values():
+            cols = _fixed_columns([datas[i] for i in idx], names)
+            if cols is None:
+                break
+            parts.append((np.array(idx), cols))
+        else:
+            order = np.argsort(np.concatenate([p[0] for p in parts]), kind="stable")
+            return {k: np.concatenate([p[1][k] for p in parts])[order] for k in names}
     # One json.loads over the whole array is much faster than one per message.
     rows = json.loads(b"[" + b",".join(datas) + b"]")
     nan = float("nan")

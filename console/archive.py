@@ -15,6 +15,7 @@ that; `repair` rebuilds a complete, indexed copy from what a killed file holds.
 from __future__ import annotations
 
 import json
+import math
 import struct
 import time
 import zlib
@@ -24,6 +25,7 @@ from itertools import chain, groupby
 from pathlib import Path
 from typing import IO, Any
 
+import numba
 import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
@@ -55,15 +57,6 @@ TOPICS = (TELEMETRY_TOPIC, REFERENCE_TOPIC, EVENTS_TOPIC, CONFIG_TOPIC)
 
 TELEMETRY_FIELDS: tuple[str, ...] = (*Sample.FIELDS, "trial_index")
 _INTEGER_FIELDS = {"t_us", "seq", "status", "faults", "trial_index"}
-
-# Fixed-format JSON: one `%` over a whole batch is far cheaper than json.dumps per sample.
-# Precision: 1e-4 deg / N is below every sensor's resolution; speeds keep 1e-6 m/s.
-_TELEMETRY_FORMATS = {
-    "t_us": "%d", "seq": "%d", "angle_deg": "%.4f", "angular_velocity_deg_s": "%.3f", "force_n": "%.4f",
-    "force_ref_n": "%.4f", "command_force_n": "%.4f", "command_speed_m_s": "%.6f", "motor_speed_rpm": "%.2f",
-    "cable_speed_m_s": "%.6f", "status": "%d", "faults": "%d",
-}  # fmt: skip
-
 
 def _schema(title: str, properties: dict[str, str], required: Sequence[str] | None = None) -> bytes:
     return json.dumps({
@@ -103,26 +96,89 @@ class ArchiveWriteError(OSError):
     """Writing the archive failed (disk full, device gone). What was flushed before stays readable."""
 
 
-def telemetry_format(trial_index: int) -> str:
-    """The `%`-format of one /telemetry message for samples of `trial_index` (baked in as a literal)."""
-    parts = [f'"{f}":{_TELEMETRY_FORMATS[f]}' for f in Sample.FIELDS]
-    return "{" + ",".join(parts) + f',"trial_index":{int(trial_index)}' + "}"
+@numba.njit(cache=True)
+def _render_digits(q: np.ndarray, slot_end: np.ndarray, out: np.ndarray) -> None:
+    """Write each q[i, j] as decimal digits ending at column slot_end[j] of row i (the slot is
+    pre-filled with spaces and wide enough, see FixedJsonFormat)."""
+    n, k = q.shape
+    for i in range(n):
+        for j in range(k):
+            v = q[i, j]
+            neg = v < 0
+            if neg:
+                v = -v
+            c = slot_end[j]
+            while True:
+                out[i, c] = 48 + v % 10
+                v //= 10
+                c -= 1
+                if v == 0:
+                    break
+            if neg:
+                out[i, c] = 45
 
 
-def reference_format(trial_index: int, field: str) -> str:
-    """The `%`-format of one /reference message (`t_us`, value) for a trial."""
-    return '{"t_us":%d,"trial_index":' + str(int(trial_index)) + f',"{field}":%.6g' + "}"
+class FixedJsonFormat:
+    """Encodes rows of numbers as fixed-length JSON objects, vectorised with numpy.
+
+    Each field is written as a right-aligned integer in a fixed-width slot with a
+    decimal exponent, e.g. ``"angle_deg":   123456e-4`` (= 12.3456): valid JSON (a
+    number may carry an exponent, white space may precede a value) that any JSON
+    parser reads as the float. Fixed widths give every message the same length, so
+    a whole batch becomes one byte array without a Python step per message; this is
+    what lets a headless session archive a million messages in a few seconds.
+
+    fields: (name, decimals, width) per column; width counts a sign.
+    """
+
+    def __init__(self, fields: Sequence[tuple[str, int, int]]):
+        self.names = tuple(f[0] for f in fields)
+        self.scale = np.array([10.0 ** f[1] for f in fields])
+        self.limit = np.array([10.0 ** (f[2] - 1) - 1 for f in fields])  # room for a minus sign
+        text = bytearray(b"{")
+        slots: list[int] = []
+        for i, (name, decimals, width) in enumerate(fields):
+            text += (("," if i else "") + f'"{name}":').encode()
+            slots.append(len(text))
+            text += b" " * width
+            if decimals:
+                text += f"e-{decimals}".encode()
+        text += b"}"
+        self.template = np.frombuffer(bytes(text), dtype=np.uint8)
+        self.length = len(text)
+        self._slot_end = np.array([slots[j] + f[2] - 1 for j, f in enumerate(fields)], dtype=np.int64)
+
+    def encode(self, values: np.ndarray) -> np.ndarray | None:
+        """`values` (n, fields) -> (n, length) uint8 of JSON text; None if a value does not fit
+        (non-finite or too large), for the caller's slower general path."""
+        scaled = np.rint(values * self.scale)
+        with np.errstate(invalid="ignore"):
+            if not np.all(np.abs(scaled) <= self.limit):
+                return None
+        out = np.empty((values.shape[0], self.length), dtype=np.uint8)
+        out[:] = self.template
+        _render_digits(scaled.astype(np.int64), self._slot_end, out)
+        return out
+
+    def encode_json(self, values: np.ndarray) -> list[bytes]:
+        """The general path: json.dumps per row, non-finite values as null."""
+        out = []
+        for row in values.tolist():
+            d = {k: (None if not math.isfinite(v) else (int(v) if s == 1.0 else v)) for k, v, s in zip(self.names, row, self.scale)}
+            out.append(json.dumps(d, separators=(",", ":")).encode())
+        return out
 
 
-def encode_batch(fmt: str, rows: Sequence[Sequence[Any]]) -> list[bytes]:
-    """Encode many messages of one format in a single `%` operation.
-
-    The newline separator cannot occur inside the fixed-format JSON, so a split recovers
-    the messages."""
-    if not rows:
-        return []
-    flat = tuple(chain.from_iterable(rows))
-    return ("\n".join([fmt] * len(rows)) % flat).encode().split(b"\n")
+# Decimals keep every value below its sensor's resolution; widths hold the rig's physical range.
+TELEMETRY_FORMAT = FixedJsonFormat([
+    ("t_us", 0, 14), ("seq", 0, 11), ("angle_deg", 4, 10), ("angular_velocity_deg_s", 3, 10), ("force_n", 4, 10),
+    ("force_ref_n", 4, 10), ("command_force_n", 4, 10), ("command_speed_m_s", 6, 10), ("motor_speed_rpm", 2, 10),
+    ("cable_speed_m_s", 6, 10), ("status", 0, 7), ("faults", 0, 7), ("trial_index", 0, 6),
+])  # fmt: skip
+REFERENCE_FORMATS = {
+    name: FixedJsonFormat([("t_us", 0, 14), ("trial_index", 0, 6), (name, decimals, 12)])
+    for name, decimals in (("angle_deg", 4), ("force_n", 4), ("cable_speed_m_s", 6))
+}
 
 
 def archive_file_name(participant_id: str, protocol_name: str, start_unix_s: float, part: int = 1) -> str:
@@ -264,17 +320,42 @@ class ArchiveWriter:
         hb = hdr.tobytes()
         k = _MESSAGE_HEADER_SIZE
         heads = [hb[i : i + k] for i in range(0, n * k, k)]
-        self._chunk_parts.append(b"".join(chain.from_iterable(zip(heads, data))))
         record_len = lengths + k
-        offsets = self._chunk_len + np.cumsum(record_len) - record_len
-        self._chunk_index_parts[channel_id].append(np.column_stack((t, offsets.astype(np.uint64))))
-        self._chunk_len += int(record_len.sum())
+        offsets = (np.cumsum(record_len) - record_len).astype(np.uint64)
+        self._append(channel_id, t, b"".join(chain.from_iterable(zip(heads, data))), offsets, int(record_len.sum()), n)
+
+    def add_fixed_messages(self, channel_id: int, log_time_ns: np.ndarray, payload: np.ndarray) -> None:
+        """Append messages of equal length: `payload` (n, length) uint8, one row per message
+        (from `FixedJsonFormat.encode`). No Python step per message."""
+        n, length = payload.shape
+        if n == 0:
+            return
+        if self._failed:
+            raise self._failed
+        t = np.asarray(log_time_ns, dtype=np.uint64)
+        k = _MESSAGE_HEADER_SIZE
+        hdr = np.empty(n, dtype=_MESSAGE_HEADER)
+        hdr["op"] = Opcode.MESSAGE
+        hdr["len"] = length + _MESSAGE_FIXED_LEN
+        hdr["ch"] = channel_id
+        hdr["seq"] = 0
+        hdr["log"] = t
+        hdr["pub"] = t
+        records = np.empty((n, k + length), dtype=np.uint8)
+        records[:, :k] = hdr.view(np.uint8).reshape(n, k)
+        records[:, k:] = payload
+        self._append(channel_id, t, records.tobytes(), np.arange(n, dtype=np.uint64) * (k + length), n * (k + length), n)
+
+    def _append(self, channel_id: int, t: np.ndarray, data: bytes, rel_offsets: np.ndarray, size: int, n: int) -> None:
+        self._chunk_parts.append(data)
+        self._chunk_index_parts[channel_id].append(np.column_stack((t, rel_offsets + np.uint64(self._chunk_len))))
         t_min, t_max = int(t.min()), int(t.max())
-        if self._chunk_len == int(record_len.sum()):
+        if self._chunk_len == 0:
             self._chunk_start_ns, self._chunk_end_ns = t_min, t_max
         else:
             self._chunk_start_ns = min(self._chunk_start_ns, t_min)
             self._chunk_end_ns = max(self._chunk_end_ns, t_max)
+        self._chunk_len += size
         self._counts[channel_id] += n
         self._start_ns = t_min if self._start_ns is None else min(self._start_ns, t_min)
         self._end_ns = max(self._end_ns, t_max)
