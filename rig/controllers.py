@@ -16,6 +16,7 @@ DF           1     F = P e + I int e + F_ref                                  N
 DFF          1     F = P e + I int e + F_ff(v) [+ F_ref, see below]           N
 IF           2     v = P e + I int e + K_s theta_dot                          m/s
 position     2     v = P (theta_ref - theta) + I int (theta_ref - theta)      m/s
+                   + K_s theta_ref_dot (low-passed, tau = 20 ms)
 speed        2     v = setpoint (cable speed)                                 m/s
 open_force   1     F = setpoint (force command, no feedback: break-away ramp) N
 ===========  ====  =========================================================  =========
@@ -123,7 +124,11 @@ S_FAULTS = 4  # latched Fault bits raised by the controller (as float)
 S_MODE = 5  # last mode
 S_COMMAND = 6  # last command
 S_SATURATED = 7  # 1.0 if the last output was clipped
-S_N_STATE = 8
+S_PREV_SETPOINT = 8  # position: last angle setpoint (rad), NaN before the first
+S_REF_RATE = 9  # position: low-passed setpoint rate (rad/s)
+S_N_STATE = 10
+
+REF_RATE_TAU_S = 0.02  # low-pass of the position setpoint's rate (setpoints are a staircase)
 
 _FAULT_FORCE_LIMIT = int(Fault.FORCE_LIMIT)
 _FAULT_SPEED_LIMIT = int(Fault.SPEED_LIMIT)
@@ -135,7 +140,7 @@ DEFAULT_GAINS: dict[str, ControllerGains] = {
     # p: (m/s)/N, i: (m/s)/(N s), k_s_m: m/rad
     "IF": ControllerGains(p=0.002, i=0.01, k_s_m=0.09),
     # p: (m/s)/rad, i: (m/s)/(rad s)
-    "position": ControllerGains(p=0.4, i=0.4),
+    "position": ControllerGains(p=0.1, i=0.05, k_s_m=0.08),
     "speed": ControllerGains(),
     "open_force": ControllerGains(),
     "unpowered": ControllerGains(),
@@ -169,7 +174,9 @@ def pack_controller(config: RigConfig) -> np.ndarray:
 
 def new_controller_state() -> np.ndarray:
     """A fresh controller memory (integral 0, no latched fault or e-stop)."""
-    return np.zeros(S_N_STATE, dtype=np.float64)
+    s = np.zeros(S_N_STATE, dtype=np.float64)
+    s[S_PREV_SETPOINT] = np.nan
+    return s
 
 
 @numba.njit(cache=True)
@@ -177,6 +184,7 @@ def reset_controller(state: np.ndarray) -> None:
     """Clear the integral, latched faults, the safe state and the e-stop (what arm() does)."""
     for k in range(state.shape[0]):
         state[k] = 0.0
+    state[S_PREV_SETPOINT] = np.nan
 
 
 @numba.njit(cache=True)
@@ -293,10 +301,17 @@ def controller_step(
     elif kind == KIND_POSITION:
         state[S_FORCE_REF] = 0.0
         target = angle_rad if math.isnan(setpoint) else setpoint
+        rate = 0.0
+        if not math.isnan(setpoint) and not math.isnan(state[S_PREV_SETPOINT]):
+            rate = (setpoint - state[S_PREV_SETPOINT]) / dt
+        state[S_PREV_SETPOINT] = setpoint
+        a = dt / (REF_RATE_TAU_S + dt)
+        state[S_REF_RATE] += a * (rate - state[S_REF_RATE])
         lo = -speed_limit
         if force_n < pretension:
             lo = 0.0
-        u = _pi_output(state, params[C_P], params[C_I], target - angle_rad, 0.0, dt, lo, speed_limit)
+        ff = params[C_KS] * state[S_REF_RATE]
+        u = _pi_output(state, params[C_P], params[C_I], target - angle_rad, ff, dt, lo, speed_limit)
         mode = MODE_SPEED
     elif kind == KIND_SPEED:
         state[S_FORCE_REF] = 0.0

@@ -113,7 +113,8 @@ from rig.controllers import (
     estop_controller,
 )
 from rig.interface import Fault, Status
-from sim.participant import NOISE_PER_CALL, P_EXPECTED_SUPPORT, participant_torque_nm
+from sim.participant import NOISE_PER_CALL, participant_torque_nm
+from sim.sensors import IMU_NOISE_PER_CALL, encoder_step, imu_step, load_cell_step
 
 G_M_S2 = 9.80665
 
@@ -158,7 +159,11 @@ PL_A = 30
 PL_B = 31
 PL_PHI = 32
 PL_E_STATIC = 33
-PL_N_PARAMS = 34
+PL_EXP_I = 34  # exp(-dt / tau_i), precomputed
+PL_D0 = 35  # d(0), precomputed
+PL_COS_PHI = 36
+PL_SIN_PHI = 37
+PL_N_PARAMS = 38
 
 # ---------------------------------------------------------------- plant state
 X_XM = 0
@@ -179,7 +184,9 @@ X_MODE = 14  # command being applied (one sample of delay)
 X_CMD = 15
 X_TAU_H = 16
 X_SAT = 17  # 1.0 while the current is at a limit
-X_N_STATE = 18
+X_ARM = 18  # joint: present moment arm l(theta) (m)
+X_SIN_TH = 19  # joint: sin(theta)
+X_N_STATE = 20
 
 # ---------------------------------------------------------------- telemetry rows
 R_T_US = 0
@@ -201,10 +208,10 @@ R_HUMAN_TORQUE_NM = 15
 R_N_COLS = 16
 
 # ---------------------------------------------------------------- noise columns (per control tick)
-NZ_STICK = 0  # uniform [0, 1): break-away factor of the next stick
+NZ_STICK = 0  # uniform [0, 1): static friction of the next stick
 NZ_LOADCELL = 1  # standard normals from here on
-NZ_IMU = 2
-NZ_PARTICIPANT = 3  # NOISE_PER_CALL columns
+NZ_IMU = 2  # IMU_NOISE_PER_CALL columns
+NZ_PARTICIPANT = NZ_IMU + IMU_NOISE_PER_CALL  # NOISE_PER_CALL columns
 NZ_N = NZ_PARTICIPANT + NOISE_PER_CALL
 
 _ST_CONFIGURED = int(Status.CONFIGURED)
@@ -269,6 +276,10 @@ def plant_params(
     p[PL_B_J] = 0.02 if ee == EE_PENDULUM else 0.0
     p[PL_TAU_C] = 0.05 if ee == EE_PENDULUM else 0.0
     p[PL_A], p[PL_B], p[PL_PHI] = geometry
+    p[PL_EXP_I] = math.exp(-dt_s / p[PL_TAU_I])
+    p[PL_D0] = cable_distance_m(0.0, p[PL_A], p[PL_B], p[PL_PHI])
+    p[PL_COS_PHI] = math.cos(p[PL_PHI])
+    p[PL_SIN_PHI] = math.sin(p[PL_PHI])
     return p
 
 
@@ -294,11 +305,25 @@ def end_tension_n(stretch_m: float, k_n_m: float, kq_n_m2: float) -> float:
 
 
 @numba.njit(cache=True)
+def _joint_cable(p: np.ndarray, theta_rad: float) -> tuple[float, float, float]:
+    """(x_e, moment arm l, sin theta) of the joint at theta:
+    x_e = d(0) - d(theta), l = a b sin(phi + theta) / d."""
+    a = p[PL_A]
+    b = p[PL_B]
+    c = math.cos(theta_rad)
+    s = math.sin(theta_rad)
+    cos_psi = c * p[PL_COS_PHI] - s * p[PL_SIN_PHI]
+    sin_psi = s * p[PL_COS_PHI] + c * p[PL_SIN_PHI]
+    d = math.sqrt(a * a + b * b + 2.0 * a * b * cos_psi)
+    return p[PL_D0] - d, a * b * sin_psi / d, s
+
+
 def cable_end_position_m(p: np.ndarray, x: np.ndarray) -> float:
+    """Cable end x_e (m, + = toward the motor) of the end effector in state x."""
     ee = int(p[PL_EE])
     if ee == EE_PENDULUM or ee == EE_SUIT:
-        return cable_distance_m(0.0, p[PL_A], p[PL_B], p[PL_PHI]) - cable_distance_m(x[X_TH], p[PL_A], p[PL_B], p[PL_PHI])
-    return x[X_XE]
+        return float(_joint_cable(p, float(x[X_TH]))[0])
+    return float(x[X_XE])
 
 
 @numba.njit(cache=True)
@@ -375,7 +400,8 @@ def plant_substep(p: np.ndarray, x: np.ndarray, mode: int, command: float, tau_h
         k2q = 0.0
     ee = int(p[PL_EE])
 
-    xe = cable_end_position_m(p, x)
+    joint = ee == EE_PENDULUM or ee == EE_SUIT
+    xe = x[X_XE]  # kept up to date for every end effector
     t1 = k1 * (x[X_XM] - x[X_XN]) if x[X_XM] > x[X_XN] else 0.0
     t2 = end_tension_n(x[X_XN] - xe, k2, k2q)
 
@@ -409,7 +435,7 @@ def plant_substep(p: np.ndarray, x: np.ndarray, mode: int, command: float, tau_h
             i_cmd = i_lo
             sat = 1.0
     x[X_SAT] = sat
-    x[X_I] = i_cmd + (x[X_I] - i_cmd) * math.exp(-dt / p[PL_TAU_I])
+    x[X_I] = i_cmd + (x[X_I] - i_cmd) * p[PL_EXP_I]
     f_m = k_f * x[X_I]
 
     # ---- motor mass (Coulomb gear loss with exact sticking)
@@ -429,13 +455,14 @@ def plant_substep(p: np.ndarray, x: np.ndarray, mode: int, command: float, tau_h
                 v_e = 0.0
         x[X_VE] = v_e
         x[X_XE] = xe_new
-    elif ee == EE_PENDULUM or ee == EE_SUIT:
+    elif joint:
         th = x[X_TH]
-        torque = t2 * moment_arm_m(th, p[PL_A], p[PL_B], p[PL_PHI]) + tau_h - p[PL_TAU_G] * math.sin(th) - p[PL_B_J] * x[X_OM]
+        torque = t2 * x[X_ARM] + tau_h - p[PL_TAU_G] * x[X_SIN_TH] - p[PL_B_J] * x[X_OM]
         om, _ = _coulomb_velocity(x[X_OM], dt / p[PL_J] * torque, dt / p[PL_J] * p[PL_TAU_C])
         x[X_OM] = om
         x[X_TH] = th + om * dt
-    xe = cable_end_position_m(p, x)
+        xe, x[X_ARM], x[X_SIN_TH] = _joint_cable(p, x[X_TH])
+        x[X_XE] = xe
 
     # ---- capstan node (massless, backward Euler)
     x_old = x[X_XN]
@@ -483,6 +510,8 @@ def initial_plant_state(p: np.ndarray, tension_n: float = 5.0, angle_rad: float 
     sides of the (stuck) node, weight on the floor, motor disabled."""
     x = np.zeros(X_N_STATE)
     x[X_TH] = angle_rad
+    if int(p[PL_EE]) in (EE_PENDULUM, EE_SUIT):
+        x[X_XE], x[X_ARM], x[X_SIN_TH] = _joint_cable(p, angle_rad)
     x[X_STUCK] = 1.0
     x[X_SLIDE_DIR] = 1.0
     x[X_FS] = 0.5 * (p[PL_FS_MIN] + p[PL_FS_MAX])
@@ -512,11 +541,21 @@ def retether(p: np.ndarray, x: np.ndarray, tension_n: float) -> None:
     x[X_XM] = y[X_XM]
 
 
-# ---------------------------------------------------------------- sensors (ideal stand-ins)
+# ---------------------------------------------------------------- sensors
 @numba.njit(cache=True)
-def _sense(p: np.ndarray, x: np.ndarray, noise_row: np.ndarray) -> tuple[float, float, float, float]:
-    """(angle_rad, angular_velocity_rad_s, force_n, cable_speed_m_s) as the rig measures them."""
-    return x[X_TH], x[X_OM], x[X_T2], x[X_VM]
+def _sense(p: np.ndarray, x: np.ndarray, t_s: float, imu_p: np.ndarray, imu_s: np.ndarray, lc_p: np.ndarray,
+           lc_s: np.ndarray, enc_p: np.ndarray, enc_s: np.ndarray, noise_row: np.ndarray) -> tuple[float, float, float, float]:
+    """(angle_rad, angular_velocity_rad_s, force_n, cable_speed_m_s) as the rig measures
+    them (`sim.sensors`): the IMU on the pendulum or the arm (none on the fixed point
+    or the weight: 0), the load cell at the end effector, the motor encoder."""
+    ee = int(p[PL_EE])
+    angle = 0.0
+    angvel = 0.0
+    if ee == EE_PENDULUM or ee == EE_SUIT:
+        angle, angvel = imu_step(imu_p, imu_s, t_s, x[X_TH], x[X_OM], noise_row[NZ_IMU:NZ_PARTICIPANT])
+    force = load_cell_step(lc_p, lc_s, t_s, x[X_T2], noise_row[NZ_LOADCELL:NZ_IMU])
+    cable_speed, _ = encoder_step(enc_p, enc_s, t_s, x[X_XM])
+    return angle, angvel, force, cable_speed
 
 
 # ---------------------------------------------------------------- closed loop
@@ -533,6 +572,12 @@ def run_chunk(
     plant_x: np.ndarray,
     part_params: np.ndarray,
     part_state: np.ndarray,
+    imu_p: np.ndarray,
+    imu_s: np.ndarray,
+    lc_p: np.ndarray,
+    lc_s: np.ndarray,
+    enc_p: np.ndarray,
+    enc_s: np.ndarray,
     clock: np.ndarray,
     n_ticks: int,
     setpoint: np.ndarray,
@@ -566,7 +611,7 @@ def run_chunk(
         t_s = tick * 1e-3
         if k == estop_tick:
             estop_controller(ctrl_state)
-        angle, angvel, force, cable_speed = _sense(plant_p, plant_x, noise[k])
+        angle, angvel, force, cable_speed = _sense(plant_p, plant_x, t_s, imu_p, imu_s, lc_p, lc_s, enc_p, enc_s, noise[k])
         if armed:
             mode, command = controller_step(ctrl_params, ctrl_state, setpoint[k], angle, angvel, force, cable_speed)
         else:

@@ -36,15 +36,18 @@ from rig.ga_model import arm_segments, gravity_torque_max_nm
 from rig.interface import LinkStats, Rig, RigError, RigInfo, Sample, Setpoints, Status
 from sim import participant as part
 from sim import plant
+from sim import sensors
 
 NOISE_STREAM = 1
 PERSON_STREAM = 2
+SENSOR_STREAM = 3
 TICKS_PER_NOISE_BLOCK = 1000
 
 PENDULUM_ARM_M = 0.45  # bench pendulum: weight's distance from the axis (estimate)
 PENDULUM_ROD_INERTIA_KG_M2 = 0.05  # estimate
 PENDULUM_GRAVITY_TORQUE_NM = 11.0  # used when the configuration has no G/A model (estimate)
 
+_BASE_STATUS = int(Status.CONFIGURED)
 _SETPOINT_KINDS = ("force_n", "angle_deg", "cable_speed_m_s", "display_angle_deg")
 # which setpoint kind each controller follows (None: none)
 _CONTROLLER_SETPOINT = {
@@ -102,12 +105,21 @@ class SimRig(Rig):
         self._body_key: tuple | None = None
         self._part_params = np.zeros(part.N_PARAMS)
         self._part_state = part.new_participant_state()
+        sensor_rng = np.random.default_rng([self.seed, SENSOR_STREAM])
+        self._imu_p = sensors.pack_imu(sensor_rng)
+        self._lc_p = sensors.pack_load_cell(sensor_rng)
+        self._enc_p = sensors.pack_encoder()
+        self._imu_s = sensors.new_imu_state()
+        self._lc_s = sensors.new_load_cell_state()
+        self._enc_s = sensors.new_encoder_state()
         self._clock = np.zeros(plant.K_N, dtype=np.int64)
         self._seq = 0
         self._wall_t0 = 0.0
         self._queues: dict[str, _Queue] = {k: _Queue(np.zeros(0, np.int64), np.zeros(0)) for k in _SETPOINT_KINDS}
-        self._noise_block_index = -1
-        self._noise_block = np.zeros((0, plant.NZ_N))
+        self._display_s_rad = (np.zeros(0), np.zeros(0))
+        self._noise_first_block = -1
+        self._noise_last_block = -1
+        self._noise_rows = np.zeros((0, plant.NZ_N))
         self._rows = np.zeros((0, plant.R_N_COLS))
         self.last_rows = np.zeros((0, plant.R_N_COLS))
         """Telemetry rows of the last `samples()` call, with the plant's true state
@@ -134,7 +146,6 @@ class SimRig(Rig):
             self._clock[plant.K_NEXT_ROW] = math.ceil(self._clock[plant.K_TICK] * 1e-3 * config.telemetry_rate_hz)
         support = config.assistance if (ctrl_params[C_REF_GA] != 0.0 and config.controller in ("DF", "DFF", "IF")) else 0.0
         part.set_expected_support(self._part_params, support)
-        part.set_relaxed(self._part_params, config.controller == "position")
         self._ctrl_params = ctrl_params
         self._config = config
 
@@ -162,6 +173,8 @@ class SimRig(Rig):
         keep = q.t_us < setpoints.t_us[0]
         q.t_us = np.concatenate([q.t_us[keep], setpoints.t_us])
         q.values = np.concatenate([q.values[keep], setpoints.values])
+        if setpoints.kind == "display_angle_deg":
+            self._update_display()
 
     def samples(self, timeout_s: float = 0.05) -> list[Sample]:
         if not self._opened:
@@ -201,93 +214,101 @@ class SimRig(Rig):
     # ------------------------------------------------------------ simulation
     def advance(self, n_ticks: int) -> list[Sample]:
         """Run the closed loop for n_ticks control periods (1 ms) and return the samples."""
+        rows = self._advance_rows(n_ticks)
+        seq = self._seq
+        out = []
+        append = out.append
+        # columns 0..10 of a row are the Sample's fields without seq, in order
+        for t, a, w, f, fr, cf, cs, rpm, v, st, fl in rows[:, : plant.R_FAULTS + 1].tolist():
+            append(Sample(int(t), seq, a, w, f, fr, cf, cs, rpm, v, int(st), int(fl)))
+            seq += 1
+        self._seq = seq
+        return out
+
+    def _advance_rows(self, n_ticks: int) -> np.ndarray:
+        """Run the kernel for n_ticks; the telemetry rows (columns `sim.plant.R_*`)."""
         assert self._config is not None and self._ctrl_params is not None
         assert self._plant_p is not None and self._plant_x is not None
         if n_ticks <= 0:
-            self.last_rows = self._rows[:0]
-            return []
+            self.last_rows = self._rows[:0].copy()
+            return self.last_rows
         cfg = self._config
         tick0 = int(self._clock[plant.K_TICK])
         with self._lock:
             estop_tick = 0 if self._estop_requested else -1
             self._estop_requested = False
-        t_us = (tick0 + np.arange(n_ticks, dtype=np.int64)) * 1000
-        setpoint, starved = self._setpoints_at(_CONTROLLER_SETPOINT[cfg.controller], t_us, cfg.controller)
-        display = self._queues["display_angle_deg"]
-        self._prune(tick0 * 1000)
-        ref_t_s = display.t_us * 1e-6
-        ref_angle_rad = np.radians(display.values)
-        human = self._with_participant and cfg.end_effector in ("suit", "pendulum")
-        if cfg.end_effector == "pendulum" and display.t_us.size == 0:
-            human = False  # no target yet: the experimenter's hand is off the pendulum
+        setpoint, starved = self._setpoints_at(_CONTROLLER_SETPOINT[cfg.controller], tick0, n_ticks)
+        if self._prune(tick0 * 1000):
+            self._update_display()
+        ref_t_s, ref_angle_rad = self._display_s_rad
+        no_target = ref_t_s.size == 0
+        # No target on the screen (or the calibration sweep moving the arm): the person relaxes.
+        part.set_relaxed(self._part_params, no_target or cfg.controller == "position")
+        human = self._with_participant and (cfg.end_effector == "suit" or (cfg.end_effector == "pendulum" and not no_target))
         noise = self._noise(tick0, n_ticks)
         max_rows = n_ticks * cfg.telemetry_rate_hz // 1000 + 2
         if self._rows.shape[0] < max_rows:
             self._rows = np.zeros((max_rows, plant.R_N_COLS))
-        base_status = int(Status.CONFIGURED)
         n_rows = plant.run_chunk(
             self._ctrl_params, self._ctrl_state, self._plant_p, self._plant_x, self._part_params, self._part_state,
-            self._clock, n_ticks, setpoint, starved, ref_t_s, ref_angle_rad, noise, self._armed, estop_tick,
-            base_status, human, float(cfg.telemetry_rate_hz), self._rows,
+            self._imu_p, self._imu_s, self._lc_p, self._lc_s, self._enc_p, self._enc_s, self._clock, n_ticks,
+            setpoint, starved, ref_t_s, ref_angle_rad, noise, self._armed, estop_tick, _BASE_STATUS, human,
+            float(cfg.telemetry_rate_hz), self._rows,
         )  # fmt: skip
         rows = self._rows[:n_rows].copy()
         self.last_rows = rows
-        out = []
-        for r in rows:
-            out.append(Sample(
-                t_us=int(r[plant.R_T_US]), seq=self._seq, angle_deg=float(r[plant.R_ANGLE_DEG]),
-                angular_velocity_deg_s=float(r[plant.R_ANGVEL_DEG_S]), force_n=float(r[plant.R_FORCE_N]),
-                force_ref_n=float(r[plant.R_FORCE_REF_N]), command_force_n=float(r[plant.R_CMD_FORCE_N]),
-                command_speed_m_s=float(r[plant.R_CMD_SPEED_M_S]), motor_speed_rpm=float(r[plant.R_MOTOR_RPM]),
-                cable_speed_m_s=float(r[plant.R_CABLE_SPEED_M_S]), status=int(r[plant.R_STATUS]),
-                faults=int(r[plant.R_FAULTS]),
-            ))  # fmt: skip
-            self._seq += 1
-        return out
+        return rows
 
-    def _setpoints_at(self, kind: str | None, t_us: np.ndarray, controller: str) -> tuple[np.ndarray, np.ndarray]:
-        """Zero-order hold of the kind's queue at t_us, in the controller's SI unit
-        (NaN before the first stamp); starved = past the last stamp."""
-        n = t_us.size
-        if kind is None:
-            return np.full(n, np.nan), np.zeros(n, dtype=np.bool_)
-        q = self._queues[kind]
-        if q.t_us.size == 0:
-            return np.full(n, np.nan), np.zeros(n, dtype=np.bool_)
+    def _setpoints_at(self, kind: str | None, tick0: int, n_ticks: int) -> tuple[np.ndarray, np.ndarray]:
+        """Zero-order hold of the kind's queue at the ticks, in the controller's SI
+        unit (NaN before the first stamp); starved = past the last stamp."""
+        q = self._queues[kind] if kind is not None else None
+        if q is None or q.t_us.size == 0:
+            return np.full(n_ticks, np.nan), np.zeros(n_ticks, dtype=np.bool_)
+        t_us = np.arange(tick0 * 1000, (tick0 + n_ticks) * 1000, 1000, dtype=np.int64)
         idx = np.searchsorted(q.t_us, t_us, side="right") - 1
-        values = np.where(idx >= 0, q.values[np.maximum(idx, 0)], np.nan)
+        if idx[0] >= 0:
+            values = q.values[idx]
+        else:
+            values = np.where(idx >= 0, q.values[np.maximum(idx, 0)], np.nan)
         if kind == "angle_deg":
             values = np.radians(values)
-        starved = t_us > q.t_us[-1]
-        return values, starved
+        return values, t_us > q.t_us[-1]
 
-    def _prune(self, now_us: int) -> None:
-        """Drop setpoints more than 10 s in the past (keeping the one in force)."""
-        for q in self._queues.values():
-            if q.t_us.size > 4096:
+    def _prune(self, now_us: int) -> bool:
+        """Drop setpoints more than 10 s in the past (keeping the one in force);
+        True if the display queue changed."""
+        display_changed = False
+        for kind, q in self._queues.items():
+            if q.t_us.size > 4096 and q.t_us[1024] < now_us - 10_000_000:
                 cut = int(np.searchsorted(q.t_us, now_us - 10_000_000, side="right")) - 1
                 if cut > 0:
                     q.t_us = q.t_us[cut:]
                     q.values = q.values[cut:]
+                    display_changed |= kind == "display_angle_deg"
+        return display_changed
+
+    def _update_display(self) -> None:
+        q = self._queues["display_angle_deg"]
+        self._display_s_rad = (q.t_us * 1e-6, np.radians(q.values))
 
     def _noise(self, tick0: int, n_ticks: int) -> np.ndarray:
-        """Pre-drawn noise for ticks tick0..tick0+n_ticks-1, independent of chunking."""
-        out = np.empty((n_ticks, plant.NZ_N))
-        k = 0
-        while k < n_ticks:
-            tick = tick0 + k
-            block = tick // TICKS_PER_NOISE_BLOCK
-            if block != self._noise_block_index:
+        """Pre-drawn noise for ticks tick0..tick0+n_ticks-1, independent of chunking:
+        one block of TICKS_PER_NOISE_BLOCK rows per second of rig time."""
+        first = tick0 // TICKS_PER_NOISE_BLOCK
+        last = (tick0 + n_ticks - 1) // TICKS_PER_NOISE_BLOCK
+        if first != self._noise_first_block or last > self._noise_last_block:
+            blocks = []
+            for block in range(first, last + 1):
                 rng = np.random.default_rng([self.seed, NOISE_STREAM, block])
                 b = rng.standard_normal((TICKS_PER_NOISE_BLOCK, plant.NZ_N))
                 b[:, plant.NZ_STICK] = rng.random(TICKS_PER_NOISE_BLOCK)
-                self._noise_block = b
-                self._noise_block_index = block
-            start = tick - block * TICKS_PER_NOISE_BLOCK
-            take = min(n_ticks - k, TICKS_PER_NOISE_BLOCK - start)
-            out[k : k + take] = self._noise_block[start : start + take]
-            k += take
-        return out
+                blocks.append(b)
+            self._noise_rows = np.concatenate(blocks) if len(blocks) > 1 else blocks[0]
+            self._noise_first_block = first
+            self._noise_last_block = last
+        start = tick0 - first * TICKS_PER_NOISE_BLOCK
+        return self._noise_rows[start : start + n_ticks]
 
     def _build_plant(self, config: RigConfig) -> None:
         """(Re)build the plant when the end effector or body changed; re-tether
