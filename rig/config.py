@@ -179,17 +179,25 @@ class RigConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> RigConfig:
-        """Inverse of `to_dict`."""
-        d = dict(d)
+        """Inverse of `to_dict`. Unknown keys are ignored and missing ones take
+        their defaults, at every level (a newer or older archive still reads)."""
+
+        def known(kind: type, x: dict[str, Any]) -> dict[str, Any]:
+            names = {f.name for f in fields(kind)}
+            return {k: v for k, v in x.items() if k in names}
+
+        d = known(cls, d)
         if d.get("gains") is not None:
-            d["gains"] = ControllerGains(**d["gains"])
+            d["gains"] = ControllerGains(**known(ControllerGains, d["gains"]))
         if d.get("ga_model") is not None:
-            g = dict(d["ga_model"])
-            g["geometry"] = CableGeometry(**g["geometry"])
+            g = known(GAModelConfig, d["ga_model"])
+            if g.get("geometry") is not None:
+                g["geometry"] = CableGeometry(**known(CableGeometry, g["geometry"]))
+            else:
+                g.pop("geometry", None)
             if g.get("anthropometrics") is not None:
-                g["anthropometrics"] = Anthropometrics(**g["anthropometrics"])
+                g["anthropometrics"] = Anthropometrics(**known(Anthropometrics, g["anthropometrics"]))
             if g.get("fitted_params") is not None:
                 g["fitted_params"] = tuple(g["fitted_params"])
             d["ga_model"] = GAModelConfig(**g)
-        known = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in known})
+        return cls(**d)
