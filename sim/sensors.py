@@ -11,8 +11,9 @@ touches numba's global RNG, so runs repeat bit for bit.
 IMU (on the upper-arm cuff, orientation filter output)
 ------------------------------------------------------
 Samples at t_m = t_first + m / rate_hz; a sample is taken from the true state
-at the first call with t >= t_m and released delay_s later (the output holds
-the latest released sample: zero-order hold).
+at the first call with t >= t_m (call at the plant rate so that is close to
+t_m) and released delay_s after that call (the output holds the latest released
+sample: zero-order hold).
 
     angle_meas = (1 + scale_error) theta(t_m) + b(t_m) + sigma_w w_m
     rate_meas  = omega(t_m) + rate_bias + sigma_wr w'_m
@@ -87,13 +88,16 @@ I_BIAS0_RAD = 8
 N_IMU_PARAMS = 9
 
 IS_STARTED = 0
-IS_NEXT_SAMPLE_T = 1
-IS_BIAS_RAD = 2
-IS_OUT_ANGLE = 3
-IS_OUT_RATE = 4
-IS_N_RELEASED = 5  # samples released so far (the IMU's sequence counter)
-IS_QUEUE_N = 6
-IS_QUEUE = 7  # IMU_QUEUE_LEN entries of (release_t, angle, rate)
+IS_T_FIRST = 1
+IS_SAMPLE_INDEX = 2  # index m of the next sample instant t_first + m / rate_hz
+IS_BIAS_RAD = 3
+IS_OUT_ANGLE = 4
+IS_OUT_RATE = 5
+IS_N_RELEASED = 6  # samples released so far (the IMU's sequence counter)
+IS_QUEUE_N = 7
+IS_BIAS_POLE = 8
+IS_BIAS_GAIN = 9
+IS_QUEUE = 10  # IMU_QUEUE_LEN entries of (release_t, angle, rate)
 IMU_QUEUE_LEN = 8
 N_IMU_STATE = IS_QUEUE + 3 * IMU_QUEUE_LEN
 
@@ -149,32 +153,37 @@ def imu_step(imu_params: np.ndarray, imu_state: np.ndarray, t_s: float, angle_ra
     period = 1.0 / p[I_RATE_HZ]
     if st[IS_STARTED] == 0.0:
         st[IS_STARTED] = 1.0
-        st[IS_NEXT_SAMPLE_T] = t_s
+        st[IS_T_FIRST] = t_s
+        st[IS_SAMPLE_INDEX] = 0.0
         st[IS_BIAS_RAD] = p[I_BIAS0_RAD]
         st[IS_QUEUE_N] = 0.0
         st[IS_N_RELEASED] = 0.0
         st[IS_OUT_ANGLE] = (1.0 + p[I_SCALE_ERROR]) * angle_rad + p[I_BIAS0_RAD]
         st[IS_OUT_RATE] = angular_velocity_rad_s + p[I_RATE_BIAS_RAD_S]
-    if t_s >= st[IS_NEXT_SAMPLE_T]:
         tau_b = p[I_BIAS_TAU_S]
         a = math.exp(-period / tau_b) if tau_b > 0.0 else 0.0
-        st[IS_BIAS_RAD] = a * st[IS_BIAS_RAD] + p[I_BIAS_SD_RAD] * math.sqrt(1.0 - a * a) * noise[0]
+        st[IS_BIAS_POLE] = a
+        st[IS_BIAS_GAIN] = p[I_BIAS_SD_RAD] * math.sqrt(1.0 - a * a)
+    # Sample instants on an integer grid (no accumulated rounding); 1 ns tolerance
+    # for callers whose clock is k * dt in floating point.
+    if t_s >= st[IS_T_FIRST] + st[IS_SAMPLE_INDEX] * period - 1e-9:
+        st[IS_BIAS_RAD] = st[IS_BIAS_POLE] * st[IS_BIAS_RAD] + st[IS_BIAS_GAIN] * noise[0]
         meas_angle = (1.0 + p[I_SCALE_ERROR]) * angle_rad + st[IS_BIAS_RAD] + p[I_WHITE_SD_RAD] * noise[1]
         meas_rate = angular_velocity_rad_s + p[I_RATE_BIAS_RAD_S] + p[I_RATE_WHITE_SD_RAD_S] * noise[2]
         n = int(st[IS_QUEUE_N])
         if n < IMU_QUEUE_LEN:
             k = IS_QUEUE + 3 * n
-            st[k] = st[IS_NEXT_SAMPLE_T] + p[I_DELAY_S]
+            st[k] = t_s + p[I_DELAY_S]  # measured now, available delay_s later
             st[k + 1] = meas_angle
             st[k + 2] = meas_rate
             st[IS_QUEUE_N] = n + 1
-        st[IS_NEXT_SAMPLE_T] += period
-        if st[IS_NEXT_SAMPLE_T] <= t_s:  # called slower than the IMU rate: resynchronise
-            st[IS_NEXT_SAMPLE_T] = t_s + period
+        m = st[IS_SAMPLE_INDEX] + 1.0
+        m_now = math.floor((t_s - st[IS_T_FIRST]) / period + 1e-9) + 1.0
+        st[IS_SAMPLE_INDEX] = max(m, m_now)  # called slower than the IMU rate: skip missed instants
     # Release every queued sample that is due (the queue is in time order).
     n = int(st[IS_QUEUE_N])
     released = 0
-    while released < n and st[IS_QUEUE + 3 * released] <= t_s + 1e-12:
+    while released < n and st[IS_QUEUE + 3 * released] <= t_s + 1e-9:
         st[IS_OUT_ANGLE] = st[IS_QUEUE + 3 * released + 1]
         st[IS_OUT_RATE] = st[IS_QUEUE + 3 * released + 2]
         released += 1
