@@ -28,10 +28,13 @@ behaviour; Gawthrop et al. 2011 for intermittent re-planning):
        c4 = (-30 dx + (14 vf + 16 v0) T + (3 a0 - 2 af) T^2) / (2 T^4)
        c5 = (12 dx - 6 (vf + v0) T - (a0 - af) T^2) / (2 T^5),   dx = xf - x0.
 
-2. Compensatory (crossover-like) feedback.  The person sees their own arm,
-   and recalls their intended path (efference copy), delay_s late, and corrects
-   the deviation  e_v(t) = theta_p(t - delay_s) - theta(t - delay_s)  with an
-   integrator plus lead:
+2. Compensatory (crossover-like) feedback.  The person sees their arm's trace
+   on the screen, and recalls their intended path (efference copy), delay_s
+   late, and corrects the deviation  e_v(t) = theta_p(t - delay_s) -
+   theta_seen(t - delay_s)  with an integrator plus lead.  theta_seen is the
+   displayed (IMU) angle when the caller writes it to p_state[S_DISPLAY_ANGLE]
+   before each call, else the true angle; so an IMU bias shifts the true arm by
+   minus that bias, as it would a real participant who watches the trace:
        dc/dt = k_i e_v,    c_set = c + k_i lead_s e_v,    |c|, |c_set| <= correction_max_rad.
    This is what removes a mismatch between the support the person relies on
    and the support the rig gives.  k_i follows McRuer & Jex's crossover
@@ -103,8 +106,9 @@ noise[2] aim error.  Nothing here touches numba's global RNG.
 Timing: t_s and ref_t_s are on the same clock (seconds).  The reference is the
 screen's setpoint samples, drawn as a line (linear interpolation), the first
 value held before the first stamp and the last after the end; empty arrays
-mean "no target": the person holds the current plan.  `angle_rad` is the angle
-the person perceives (the true joint angle for proprioception).  Call at a
+mean "no target": the person holds the current plan.  `angle_rad` and
+`angular_velocity_rad_s` are the true joint state (muscle mechanics, gravity
+feed-forward); the screen's trace enters through p_state[S_DISPLAY_ANGLE].  Call at a
 steady rate (the plant/control rate, 1 kHz in the sim); the delay line holds
 `BUFFER_LEN` calls, which is enough for delay_s at up to 3 kHz.
 """
@@ -170,7 +174,8 @@ S_DT_CACHED = 19
 S_LEARN_GAIN = 20
 S_NOISE_POLE = 21
 S_NOISE_GAIN = 22
-S_HEADER = 23
+S_DISPLAY_ANGLE = 23  # the angle the screen shows (IMU), written by the caller before each call; NaN = none
+S_HEADER = 24
 BUFFER_LEN = 1024
 S_BUF_T = S_HEADER
 S_BUF_ANGLE = S_HEADER + BUFFER_LEN
@@ -357,7 +362,9 @@ def set_relaxed(p_params: np.ndarray, relaxed: bool) -> None:
 
 def new_participant_state() -> np.ndarray:
     """A fresh state: the person starts from wherever the arm is at the first call."""
-    return np.zeros(N_STATE)
+    st = np.zeros(N_STATE)
+    st[S_DISPLAY_ANGLE] = np.nan
+    return st
 
 
 @njit(cache=True)
@@ -535,11 +542,13 @@ def participant_torque_nm(p_params: np.ndarray, p_state: np.ndarray, t_s: float,
             _replan(p, st, t_s, ref_t_s, ref_angle_rad, u_interval, noise[2])
         x_p, v_p, a_p = _plan_eval(st, t_s)
 
-        # Delay line: the person sees their own arm, and recalls their plan, delay_s late.
+        # Delay line: the person sees their arm on the screen (or, without a screen trace,
+        # feels it), and recalls their plan, delay_s late.
         w = int(st[S_BUF_W])
         slot = w % BUFFER_LEN
         st[S_BUF_T + slot] = t_s
-        st[S_BUF_ANGLE + slot] = angle_rad
+        shown = st[S_DISPLAY_ANGLE]
+        st[S_BUF_ANGLE + slot] = angle_rad if math.isnan(shown) else shown
         st[S_BUF_PLAN + slot] = x_p
         w += 1
         st[S_BUF_W] = w

@@ -298,3 +298,28 @@ def test_compensatory_crossover_is_in_the_reported_range():
 def test_bad_arguments_name_the_field(kw, field):
     with pytest.raises(ValueError, match=field):
         P.pack_participant(None, **kw)
+
+
+@njit(cache=False)
+def _run_arm_with_display(p, st, ref_t_s, ref_angle_rad, noise, n, bias_rad, theta0):
+    """As _run_arm (no support), the screen showing the angle plus a sensor bias."""
+    theta = np.empty(n)
+    th = theta0
+    om = 0.0
+    for k in range(n):
+        st[P.S_DISPLAY_ANGLE] = th + bias_rad
+        tau = P.participant_torque_nm(p, st, k * 1e-3, ref_t_s, ref_angle_rad, th, om, noise[k])
+        theta[k] = th
+        om += (tau - ARM_GRAVITY_NM * np.sin(th)) / ARM_INERTIA_KG_M2 * 1e-3
+        th += om * 1e-3
+    return theta
+
+
+def test_the_person_puts_the_screen_trace_not_the_arm_on_target():
+    rt, ra = _hold_reference(60.0, 10.0)
+    noise = np.random.default_rng(0).standard_normal((10000, P.NOISE_PER_CALL))
+    bias_deg = 5.0
+    theta = _run_arm_with_display(person(1), P.new_participant_state(), rt, ra, noise, 10000,
+                                  np.radians(bias_deg), np.radians(60.0))
+    assert np.degrees(theta[6000:]).mean() == pytest.approx(60.0 - bias_deg, abs=1.0)
+    assert np.isnan(P.new_participant_state()[P.S_DISPLAY_ANGLE])
