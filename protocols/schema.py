@@ -15,7 +15,8 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 from protocols.randomisation import ORDERS
-from protocols.trial import KINDS, MAX_ANGLE_DEG, MAX_CABLE_SPEED_M_S, REQUIRED, RIG_MAX_FORCE_N, ParamSpec
+from protocols.trial import (KINDS, MAX_ANGLE_DEG, MAX_ANGULAR_SPEED_DEG_S, MAX_CABLE_SPEED_M_S, MAX_FREQUENCY_HZ,
+                             REQUIRED, RIG_MAX_FORCE_N, ParamSpec)
 
 if TYPE_CHECKING:
     from protocols.expansion import ExpandedProtocol
@@ -190,6 +191,8 @@ class _Checker:
             "positive": v > 0,
             "nonneg": v >= 0,
             "speed": 0 < v <= MAX_CABLE_SPEED_M_S,
+            "frequency": 0 < v <= MAX_FREQUENCY_HZ,
+            "angular_speed": 0 < v <= MAX_ANGULAR_SPEED_DEG_S,
             "count": 1 <= v <= MAX_COUNT,
             "int": v >= 0,
             "seed": v >= 0,
@@ -207,6 +210,8 @@ _ACCEPTED = {
     "positive": "a number > 0",
     "nonneg": "a number >= 0",
     "speed": f"a speed > 0 and <= {MAX_CABLE_SPEED_M_S:g} m/s",
+    "frequency": f"a frequency > 0 and <= {MAX_FREQUENCY_HZ:g} Hz",
+    "angular_speed": f"a speed > 0 and <= {MAX_ANGULAR_SPEED_DEG_S:g} deg/s",
     "count": f"a whole number from 1 to {MAX_COUNT}",
     "int": "a whole number >= 0",
     "seed": "a whole number >= 0",
@@ -350,7 +355,7 @@ def parse_protocol(text: str, name: str, source_path: Path | None = None) -> Pro
     assistance = c.number(d, "assistance", "assistance", "fraction", 0.75)
     seed = c.number(d, "seed", "seed", "seed", None)
     rest_angle_deg = c.number(d, "rest_angle_deg", "rest_angle_deg", "angle", 0.0)
-    approach_speed = c.number(d, "approach_speed_deg_s", "approach_speed_deg_s", "positive", 30.0)
+    approach_speed = c.number(d, "approach_speed_deg_s", "approach_speed_deg_s", "angular_speed", 30.0)
 
     names: tuple[str, ...] = ()
     order, rest_between_s, rest_cue = "fixed", 0.0, "Rest: relax your arm"

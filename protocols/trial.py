@@ -19,6 +19,8 @@ from protocols import trajectories as tj
 RIG_MAX_FORCE_N = 220.0  # continuous cable force of the rig (motor, GP42 26:1, 17 mm spool)
 MAX_ANGLE_DEG = 180.0
 MAX_CABLE_SPEED_M_S = 1.0
+MAX_FREQUENCY_HZ = 10.0  # far above what an arm or the 200 Hz IMU can follow: a larger value is a typo
+MAX_ANGULAR_SPEED_DEG_S = 1000.0
 
 REFERENCES = ("angle", "force", "position", "cable_speed", "none")
 REQUIRED = object()
@@ -26,7 +28,7 @@ REQUIRED = object()
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """A trial parameter: `check` is one of angle, force, positive, nonneg, speed, count, text."""
+    """A trial parameter; `check` names its accepted range (see `protocols.schema`)."""
 
     check: str
     default: Any = REQUIRED
@@ -70,7 +72,7 @@ def _mjt_checks(p: Mapping[str, Any]) -> list[tuple[str, str, str]]:
 _MOVE_PARAMS = {
     "target_deg": ParamSpec("angle", help="angle the move goes to"),
     "start_deg": ParamSpec("angle", 0.0, "angle held before and returned to after the move"),
-    "peak_speed_deg_s": ParamSpec("positive", help="peak elevation speed of each move"),
+    "peak_speed_deg_s": ParamSpec("angular_speed", help="peak elevation speed of each move"),
     "hold_s": ParamSpec("nonneg", 2.0, "hold before the move and at the target"),
 }
 
@@ -136,7 +138,7 @@ KINDS: dict[str, TrialKind] = {
         TrialKind(
             "force_sine", "force",
             {"amplitude_n": ParamSpec("force", 150.0, "peak force F0 of F0/2 (sin(2 pi f t - pi/2) + 1)"),
-             "frequency_hz": ParamSpec("positive", help="frequency f"),
+             "frequency_hz": ParamSpec("frequency", help="frequency f"),
              "duration_s": ParamSpec("positive", help="length, rounded up to whole cycles")},
             _sine_duration,
             lambda t, p: tj.raised_sine_force_n(t, _f(p, "amplitude_n"), _f(p, "frequency_hz")),
@@ -153,7 +155,7 @@ KINDS: dict[str, TrialKind] = {
         ),
         TrialKind(
             "sine", "angle",
-            {"frequency_hz": ParamSpec("positive", help="frequency f of offset + A sin(2 pi f t)"),
+            {"frequency_hz": ParamSpec("frequency", help="frequency f of offset + A sin(2 pi f t)"),
              "duration_s": ParamSpec("positive", help="length, rounded up to whole cycles"),
              "offset_deg": ParamSpec("angle", 50.0, "centre angle (and start angle)"),
              "amplitude_deg": ParamSpec("positive", 40.0, "amplitude A")},

@@ -82,7 +82,7 @@ def test_wrong_type(tmp_path: Path) -> None:
 def test_missing_field(tmp_path: Path) -> None:
     problems = problems_of(tmp_path, GOOD.replace("peak_speed_deg_s = 84\n", ""))
     assert problems == [f"{tmp_path / 'p.toml'}: blocks[0].reference.peak_speed_deg_s: missing "
-                        f"(accepted a number > 0 (peak elevation speed of each move))"]
+                        f"(accepted a speed > 0 and <= 1000 deg/s (peak elevation speed of each move))"]
     problems = problems_of(tmp_path, GOOD.replace('kind = "suit"\n', ""))
     assert len(problems) == 1 and ": kind: missing (accepted one of bench, pendulum, suit)" in problems[0]
 
@@ -93,6 +93,7 @@ def test_missing_field(tmp_path: Path) -> None:
     ("target_deg = [30, 60]", "target_deg = [-5, 60]", "blocks[0].reference.target_deg[0]", "-5"),
     ("assistance = 0.75", "assistance = 1.5", "assistance", "1.5"),
     ("preview_s = 2.0", "preview_s = -1.0", "preview_s", "-1.0"),
+    ("peak_speed_deg_s = 84", "peak_speed_deg_s = 8400", "blocks[0].reference.peak_speed_deg_s", "8400"),
 ])
 def test_out_of_range_values(tmp_path: Path, old: str, new: str, path: str, got: str) -> None:
     m = one_problem(tmp_path, GOOD.replace(old, new))
@@ -125,7 +126,7 @@ def test_forces_above_the_rig_limit_and_non_positive_frequencies_and_durations_a
     assert set(found) == {"blocks[0].reference.amplitude_n", "blocks[1].reference.frequency_hz",
                           "blocks[1].reference.duration_s"}
     assert "220 N" in found["blocks[0].reference.amplitude_n"]["accepted"]
-    assert found["blocks[1].reference.frequency_hz"]["accepted"] == "a number > 0"
+    assert found["blocks[1].reference.frequency_hz"]["accepted"] == "a frequency > 0 and <= 10 Hz"
 
 
 def test_unknown_choice_suggests(tmp_path: Path) -> None:
