@@ -33,6 +33,11 @@ if TYPE_CHECKING:
     from console.server import Console
 
 REFRESH_HZ = 10.0
+# Notifications default to the top-left corner, over the tabs of the wide panel: move them.
+NOTIFICATION_STYLE = """<style>
+.mantine-Notifications-root { top: auto !important; left: auto !important; bottom: 16px !important;
+  right: 16px !important; transform: none !important; }
+</style>"""
 PLOT_EVERY = 2  # live plots at REFRESH_HZ / PLOT_EVERY
 PLOT_WINDOW_S = 10.0
 PLOT_POINTS = 500
@@ -131,6 +136,7 @@ class OperatorPanel:
 
     # --- access token ---------------------------------------------------------------------
     def _build_lock(self) -> None:
+        self.gui.add_html(NOTIFICATION_STYLE)
         self.gui.add_markdown("**exoconsole operator dashboard**\n\nThis dashboard is reachable from other "
                               "machines. Enter the access token printed in the terminal that started it.")
         token_in = self.gui.add_text("Access token", initial_value="")
@@ -154,6 +160,7 @@ class OperatorPanel:
     def build(self) -> None:
         d, gui = self.dash, self.gui
         gui.set_panel_label("exoconsole")
+        gui.add_html(NOTIFICATION_STYLE)
         self.buttons["estop"] = gui.add_button("EMERGENCY STOP", color="red", icon=viser.Icon.HAND_STOP,
                                                hint="Stops the motor at once (always available)")
         self.buttons["estop"].on_click(lambda e: self._estop())
@@ -323,7 +330,7 @@ class OperatorPanel:
             pass
 
     def _estop(self) -> None:
-        msg = self.dash.console.estop("operator: dashboard e-stop button")
+        msg = self.dash.console.estop("operator")
         self.dash.log(f"EMERGENCY STOP ({msg})")
         self.notify("Emergency stop", msg)
 
@@ -669,9 +676,11 @@ class Dashboard:
             lines.append(f"**State: {state.upper().replace('_', ' ')}**")
             if trial is not None and state in ("running", "paused", "reviewing_calibration"):
                 n = len(self.expanded.trials) if self.expanded is not None else "?"
-                left = getattr(session, "time_left_s", None)
+                trial_left_s = max(0.0, float(trial.duration_s) - float(getattr(session, "trial_time_s", 0.0)))
+                total_left_s = float(getattr(session, "time_left_s", 0.0) or 0.0)
                 lines.append(f"Trial **{trial.index + 1} / {n}**: {trial.kind} · block {trial.block} · "
-                             f"condition {trial.condition or '-'} · {_fmt(left)} s left")
+                             f"condition {trial.condition or '-'} · **{trial_left_s:.0f} s** left in the trial, "
+                             f"{int(total_left_s // 60)} min {total_left_s % 60:02.0f} s in the protocol")
             if state == "resting":
                 lines.append(f"Rest: **{_fmt(getattr(session, 'rest_remaining_s', None))} s** left")
             lines.append(f"Archive: `{getattr(session, 'archive_path', '-')}`")

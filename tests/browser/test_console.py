@@ -1,0 +1,252 @@
+"""The browser console in a real Chromium: `exoconsole serve` on the simulated rig,
+driven from the operator dashboard, watched on the participant view.
+
+One console serves the whole module (tests run in file order and each starts
+from "no session running"); the token test starts its own on a non-loopback bind.
+"""
+from __future__ import annotations
+
+import re
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from analysis.archive import read_archive
+from browser_pages import (
+    CHROMIUM, CHROMIUM_ARGS, SHORT_PROTOCOL, Served, body_text, choose, fill, open_page, state_of,
+    wait_for, wait_state,
+)  # fmt: skip
+from rig.interface import Status
+
+pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="needs Debian's chromium (scripts/test.sh installs it)")
+sync_api = pytest.importorskip("playwright.sync_api")
+
+REFERENCE_RGB = (0x38, 0xD9, 0xF5)
+MEASURED_RGB = (0xFF, 0xB0, 0x20)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def protocols_dir(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("protocols")
+    (d / "browser-short.toml").write_text(SHORT_PROTOCOL)
+    return d
+
+
+@pytest.fixture(scope="module")
+def console(tmp_path_factory, protocols_dir):
+    out = tmp_path_factory.mktemp("sessions")
+    served = Served(out, protocols_dir)
+    served.out_dir = out
+    yield served
+    assert served.stop() == 0, "".join(served.lines[-20:])
+
+
+@pytest.fixture()
+def shots(tmp_path) -> Path:
+    return tmp_path
+
+
+def colour_pixels(png: Path, rgb: tuple[int, int, int], tol: int = 40) -> int:
+    img = (imread(png)[..., :3] * 255).astype(int)
+    return int(np.sum(np.all(np.abs(img - np.array(rgb)) <= tol, axis=-1)))
+
+
+def dark_fraction(png: Path) -> float:
+    img = imread(png)[..., :3]
+    return float(np.mean(img.mean(axis=-1) < 0.12))
+
+
+def fill_participant(page, participant_id: str = "P01") -> None:
+    page.get_by_role("tab", name="Participant").click()
+    fill(page, "Pseudonymous ID", participant_id)
+
+
+def start_short_protocol(page) -> None:
+    page.get_by_role("tab", name="Protocol").click()
+    choose(page, "Protocol", "browser-short")
+    wait_for(page, lambda: "3 trials" in body_text(page), 10, "the expanded protocol")
+    page.get_by_role("button", name="Start session").click()
+    wait_state(page, ("RUNNING",), 20)
+
+
+def archive_of(page) -> Path:
+    m = re.search(r"Archive: (\S+\.mcap)", body_text(page))
+    assert m, body_text(page)[:800]
+    return Path(m.group(1))
+
+
+def test_participant_page_shows_no_controls_and_no_chrome(browser, console, shots):
+    ctx, page = open_page(browser, console.urls["participant view"], 1600, 900)
+    try:
+        time.sleep(1.0)
+        assert page.locator("button:visible").count() == 0
+        assert page.locator("input:visible, select:visible, textarea:visible, [role=slider]:visible").count() == 0
+        box = page.locator("#exo-participant").bounding_box()
+        assert box is not None and box["width"] >= 1599 and box["height"] >= 899, box
+        assert "Please wait" in body_text(page)
+        # Clicks and keys on the participant page must change nothing.
+        for x, y in ((20, 20), (800, 450), (1580, 880), (1580, 20)):
+            page.mouse.click(x, y)
+        page.keyboard.press("Enter")
+        page.keyboard.press("Space")
+        png = shots / "participant-idle.png"
+        page.screenshot(path=str(png))
+        assert dark_fraction(png) > 0.9, "the participant screen is not a dark full-window view"
+    finally:
+        ctx.close()
+    octx, op = open_page(browser, console.urls["operator dashboard"])
+    try:
+        wait_for(op, lambda: "No session yet" in body_text(op), 10, "the idle dashboard")
+    finally:
+        octx.close()
+
+
+def test_form_validation_messages_sit_next_to_the_field(browser, console):
+    ctx, page = open_page(browser, console.urls["operator dashboard"])
+    try:
+        page.get_by_role("tab", name="Participant").click()
+        fill(page, "Height (m)", "7")
+        wait_for(page, lambda: "height_m" in body_text(page), 10, "a message about the height")
+        # the message is rendered directly under the height field, above the next one
+        text = body_text(page)
+        assert text.index("Height (m)") < text.index("height_m") < text.index("Body mass (kg)")
+        page.get_by_role("button", name="Start session").click()
+        wait_for(page, lambda: "fix the participant form" in body_text(page), 10, "a refusal to start")
+        assert state_of(page) == "NO SESSION"
+        fill(page, "Height (m)", "1.7")
+        wait_for(page, lambda: "height_m" not in body_text(page), 10, "the message to go")
+    finally:
+        ctx.close()
+
+
+def test_whole_short_protocol_from_the_dashboard(browser, console, shots):
+    octx, op = open_page(browser, console.urls["operator dashboard"])
+    pctx, pv = open_page(browser, console.urls["participant view"], 1600, 900)
+    try:
+        fill_participant(op, "P01")
+        start_short_protocol(op)
+        assert op.get_by_role("button", name="Start session").is_disabled()
+        # A second operator tab sees the same run, and a reload does not disturb it.
+        ctx2, op2 = open_page(browser, console.urls["operator dashboard"])
+        wait_state(op2, ("RUNNING",), 10)
+        assert op2.get_by_role("button", name="Start session").is_disabled()
+        ctx2.close()
+        op.reload()
+        op.wait_for_function("window.__viserSceneTree !== undefined", timeout=30000)
+        wait_state(op, ("RUNNING",), 10)
+        time.sleep(2.0)
+        png = shots / "participant-calibration.png"
+        pv.screenshot(path=str(png))
+        assert colour_pixels(png, REFERENCE_RGB) > 3000 and colour_pixels(png, MEASURED_RGB) > 1000
+        assert pv.locator("button:visible").count() == 0
+
+        wait_state(op, ("REVIEWING CALIBRATION",), 40)
+        op.get_by_role("tab", name="Calibration").click()
+        wait_for(op, lambda: "Calibration fit" in body_text(op), 10, "the calibration review")
+        op.get_by_role("button", name="Accept calibration").first.click()
+        wait_state(op, ("RUNNING",), 10)
+
+        wait_for(op, lambda: "Trial 2 / 3" in body_text(op) or "Trial 3 / 3" in body_text(op), 15, "an mjt trial")
+        time.sleep(1.0)
+        png = shots / "participant-trace.png"
+        pv.screenshot(path=str(png))
+        assert pv.locator("button:visible").count() == 0
+        assert dark_fraction(png) > 0.7
+        assert colour_pixels(png, REFERENCE_RGB) > 3000, "no reference trace on the participant screen"
+        assert colour_pixels(png, MEASURED_RGB) > 1000, "no measured trace on the participant screen"
+        op.get_by_role("tab", name="Live").click()
+        png = shots / "operator-live.png"
+        op.screenshot(path=str(png))
+        assert colour_pixels(png, (0xFA, 0x52, 0x52), tol=30) > 500, "the e-stop button is not on screen"
+
+        wait_state(op, ("FINISHED",), 40)
+        wait_for(pv, lambda: "Session finished" in body_text(pv), 5, "the finished cue")
+        op.get_by_role("tab", name="Trials").click()
+        wait_for(op, lambda: "angle_rmse_deg" in body_text(op), 5, "the quick-metrics table")
+        path = archive_of(op)
+    finally:
+        octx.close()
+        pctx.close()
+    arch = read_archive(path)
+    assert arch.complete
+    types = [e["type"] for e in arch.events]
+    ends = [e for e in arch.events if e["type"] == "session_end"]
+    assert ends and ends[-1]["detail"]["status"] == "completed", ends
+    finals = {e["trial_index"]: e["detail"]["status"] for e in arch.events if e["type"] == "trial_end"}
+    assert finals == {0: "completed", 1: "completed", 2: "completed"}, finals
+    fits = [e for e in arch.events if e["type"] == "calibration_fit" and e["detail"].get("accepted") is True]
+    assert fits and fits[-1]["source"] in ("session", "operator"), types
+    assert any(e["type"] == "operator_action" and e["detail"]["action"] == "accept_calibration" for e in arch.events)
+    assert arch.telemetry["t_us"].size > 200 * 20  # ~30 s at 200 Hz, gaps allowed
+
+
+def test_estop_mid_trial_reaches_the_safe_state(browser, console):
+    octx, op = open_page(browser, console.urls["operator dashboard"])
+    try:
+        fill_participant(op, "P02")
+        start_short_protocol(op)
+        time.sleep(3.0)  # inside the calibration sweep, motor armed
+        op.get_by_role("button", name="EMERGENCY STOP").click()
+        wait_state(op, ("PAUSED", "ABORTED", "FAULTED"), 10)
+        time.sleep(0.5)
+        if state_of(op) == "PAUSED":
+            op.get_by_role("button", name="Abort").click()
+        wait_state(op, ("ABORTED", "FAULTED"), 15)
+        path = archive_of(op)
+    finally:
+        octx.close()
+    arch = read_archive(path)
+    stops = [e for e in arch.events if e["type"] == "estop"]
+    assert stops and stops[0]["source"] == "operator", [e["type"] for e in arch.events]
+    t_us, status = arch.telemetry["t_us"], arch.telemetry["status"].astype(int)
+    armed_before = status[(t_us < stops[0]["t_us"])] & int(Status.ARMED)
+    assert armed_before.any(), "the rig was never armed before the e-stop"
+    after = (t_us > stops[0]["t_us"] + 20_000)
+    assert after.sum() > 10, "no telemetry after the e-stop"
+    safe = (status[after] & int(Status.ESTOP | Status.SAFE_STATE)) != 0
+    not_armed = (status[after] & int(Status.ARMED)) == 0
+    assert np.all(safe | not_armed), "the rig left its safe state after the e-stop"
+
+
+def test_operator_controls_need_the_token_beyond_loopback(browser, tmp_path, protocols_dir):
+    served = Served(tmp_path / "out", protocols_dir, "--host", "0.0.0.0")
+    try:
+        assert served.token, "no access token printed:\n" + "".join(served.lines)
+        ctx, page = open_page(browser, served.local_url("operator dashboard"))
+        try:
+            time.sleep(1.0)
+            text = body_text(page)
+            assert "Access token" in text
+            for control in ("EMERGENCY STOP", "Start session", "Abort", "Height (m)"):
+                assert control not in text
+            assert page.get_by_role("button").filter(has_text="Start").count() == 0
+            fill(page, "Access token", "not-the-token")
+            page.get_by_role("button", name="Unlock").click()
+            wait_for(page, lambda: "Wrong token" in body_text(page), 10, "the refusal")
+            assert "Start session" not in body_text(page)
+            fill(page, "Access token", served.token)
+            page.get_by_role("button", name="Unlock").click()
+            wait_for(page, lambda: "Start session" in body_text(page), 10, "the unlocked dashboard")
+        finally:
+            ctx.close()
+        # The participant view on the same bind holds no controls at all.
+        pctx, pv = open_page(browser, served.local_url("participant view"))
+        try:
+            assert pv.locator("button:visible").count() == 0
+        finally:
+            pctx.close()
+    finally:
+        assert served.stop() == 0
+    shutil.rmtree(tmp_path / "out", ignore_errors=True)
