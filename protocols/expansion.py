@@ -124,36 +124,8 @@ def expand(
     used_seed = resolve_seed(protocol, participant_number, seed)
     order = condition_order(names, protocol.order, used_seed, participant_number) if has_groups else ()
 
-    planned: list[tuple["BlockSpec", str | None, dict[str, Any]]] = []
+    planned = _plan(protocol, order, used_seed)
     rest = KINDS["rest"]
-
-    def add_rest(duration_s: float, cue: str) -> None:
-        planned.append((None, None, {"duration_s": float(duration_s), "cue": cue}))  # type: ignore[arg-type]
-
-    blocks = list(protocol.blocks)
-    i = 0
-    while i < len(blocks):
-        if blocks[i].scope == "once":
-            b = blocks[i]
-            planned += [(b, b.condition, p) for p in _block_trials(b, used_seed, i, b.condition)]
-            if b.rest_after_s > 0:
-                add_rest(b.rest_after_s, protocol.rest_cue)
-            i += 1
-            continue
-        j = i
-        while j < len(blocks) and blocks[j].scope == "each_condition":
-            j += 1
-        for ci, cond in enumerate(order):
-            if ci > 0 and protocol.rest_between_s > 0:
-                add_rest(protocol.rest_between_s, protocol.rest_cue)
-            for k in range(i, j):
-                b = blocks[k]
-                planned += [(b, cond, p) for p in _block_trials(b, used_seed, k, cond)]
-                if b.rest_after_s > 0:
-                    add_rest(b.rest_after_s, protocol.rest_cue)
-        i = j
-    while planned and planned[-1][0] is None:  # a rest after the last task serves nobody
-        planned.pop()
 
     trials: list[Trial] = []
     angle_deg = protocol.rest_angle_deg
@@ -185,6 +157,40 @@ def expand(
                             approach_s + skipped_s, protocol.preview_s, params))
         start_s += duration_s
     return ExpandedProtocol(protocol, used_seed, participant_number, order, tuple(trials), start_s)
+
+
+def _plan(protocol: "Protocol", order: tuple[str, ...], seed: int) -> list[tuple["BlockSpec | None", str | None, dict[str, Any]]]:
+    """The session's trials in order as (block, condition, params); block None marks a rest."""
+    planned: list[tuple["BlockSpec | None", str | None, dict[str, Any]]] = []
+
+    def add_rest(duration_s: float) -> None:
+        planned.append((None, None, {"duration_s": float(duration_s), "cue": protocol.rest_cue}))
+
+    blocks = list(protocol.blocks)
+    i = 0
+    while i < len(blocks):
+        if blocks[i].scope == "once":
+            b = blocks[i]
+            planned += [(b, b.condition, p) for p in _block_trials(b, seed, i, b.condition)]
+            if b.rest_after_s > 0:
+                add_rest(b.rest_after_s)
+            i += 1
+            continue
+        j = i  # blocks i..j-1 form a group that runs once per condition
+        while j < len(blocks) and blocks[j].scope == "each_condition":
+            j += 1
+        for ci, cond in enumerate(order):
+            if ci > 0 and protocol.rest_between_s > 0:
+                add_rest(protocol.rest_between_s)
+            for k in range(i, j):
+                b = blocks[k]
+                planned += [(b, cond, p) for p in _block_trials(b, seed, k, cond)]
+                if b.rest_after_s > 0:
+                    add_rest(b.rest_after_s)
+        i = j
+    while planned and planned[-1][0] is None:  # a rest after the last task serves nobody
+        planned.pop()
+    return planned
 
 
 def _block_trials(b: "BlockSpec", seed: int, block_index: int, condition: str | None) -> list[dict[str, Any]]:

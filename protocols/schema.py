@@ -274,7 +274,8 @@ def _spaced(c: _Checker, v: dict[str, Any], path: str, check: str) -> list[Any] 
     step = [first + (last - first) * k / (n - 1) for k in range(n)] if how == "linspace" else \
         [first * (last / first) ** (k / (n - 1)) for k in range(n)]
     out = [c.value(x, f"{path}.{how}", check) for x in step[:1] + step[-1:]]
-    return None if None in out else [round(x, 12) for x in step]
+    # 12 significant digits: 0.05 + 0.95 * 2 / 19 is then exactly the 0.15 a person would write
+    return None if None in out else [float(f"{x:.12g}") for x in step]
 
 
 def _block(c: _Checker, b: Any, i: int, has_conditions: bool, kind: str | None) -> BlockSpec | None:
