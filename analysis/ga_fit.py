@@ -348,6 +348,102 @@ def _initial_guesses(theta: np.ndarray, f: np.ndarray) -> list[np.ndarray]:
     return [np.array([c_all[i], math.atan2(d2[i], d1[i]), p[i], q[i]]) for i in order]
 
 
+def _constraints(u: np.ndarray, theta_grid: np.ndarray) -> np.ndarray:
+    """Denominator D (rows 0..n-1) and numerator N (rows n..2n-1) at the grid angles."""
+    c, beta, p, q = u
+    x = np.cos(c + theta_grid)
+    return np.concatenate([math.cos(beta) + math.sin(beta) * x, p + q * x])
+
+
+def _constraints_jac(u: np.ndarray, theta_grid: np.ndarray) -> np.ndarray:
+    c, beta, p, q = u
+    x, sx = np.cos(c + theta_grid), np.sin(c + theta_grid)
+    zero = np.zeros_like(x)
+    den_rows = np.column_stack([-math.sin(beta) * sx, -math.sin(beta) + math.cos(beta) * x, zero, zero])
+    num_rows = np.column_stack([-q * sx, zero, np.ones_like(x), x])
+    return np.vstack([den_rows, num_rows])
+
+
+def _constraints_hess(u: np.ndarray, v: np.ndarray, theta_grid: np.ndarray) -> np.ndarray:
+    """sum_i v_i * Hessian of constraint i."""
+    c, beta, p, q = u
+    x, sx = np.cos(c + theta_grid), np.sin(c + theta_grid)
+    n = theta_grid.size
+    v_den, v_num = v[:n], v[n:]
+    h = np.zeros((4, 4))
+    h[0, 0] = v_den @ (-math.sin(beta) * x) + v_num @ (-q * x)
+    h[0, 1] = h[1, 0] = v_den @ (-math.cos(beta) * sx)
+    h[1, 1] = v_den @ (-math.cos(beta) - math.sin(beta) * x)
+    h[0, 3] = h[3, 0] = v_num @ (-sx)
+    return h
+
+
+_LOWER_BOUNDS = np.concatenate([np.full(_CONSTRAINT_GRID_N, _DENOMINATOR_BOUND), np.full(_CONSTRAINT_GRID_N, _NUMERATOR_BOUND)])
+
+
+def _constrained_fit(theta: np.ndarray, f: np.ndarray, theta_grid: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    """Least squares of the internal form on (theta, f) subject to D >= 0.02 and
+    N >= 1e-3 on theta_grid, by `minimize(method="trust-constr")`.
+
+    Start: the best linear guess, polished by an unconstrained Gauss-Newton
+    (`least_squares`). If that is feasible the interior-point run starts there
+    with a small barrier and only confirms it (a few iterations); otherwise it
+    starts from the linear guess with the default barrier and does the work.
+    Residuals are weighted by the start's scatter (floored at 1e-5 of the peak
+    force), a chi-square-like cost, and the variables are whitened with the
+    start's Jacobian (u = u_start + T z): the form is ill-conditioned (condition
+    number 1e2-1e4) and without this the interior-point iterations crawl along
+    the weakest direction and stop far from the optimum.
+    """
+    guesses = _initial_guesses(theta, f)
+    if not guesses:
+        guesses = [np.array([0.0, 0.0, 1.0, 0.0])]  # f = sin(theta): a plain pendulum with a constant moment arm
+    u_start = guesses[0]
+    barrier = 0.1
+    polished = optimize.least_squares(
+        lambda u: _internal_force(u, theta) - f, u_start, jac=lambda u: _internal_force_jac(u, theta)[1], method="lm"
+    )
+    if polished.success and np.all(_constraints(polished.x, theta_grid) > _LOWER_BOUNDS):
+        u_start, barrier = polished.x, 1e-6
+
+    weight = 1.0 / max(float(np.mean((_internal_force(u_start, theta) - f) ** 2)), 1e-10)
+    _, sv, vt = np.linalg.svd(_internal_force_jac(u_start, theta)[1] * math.sqrt(weight), full_matrices=False)
+    to_u = vt.T / np.maximum(sv, 1e-12 * sv[0])
+
+    def u_of(z: np.ndarray) -> np.ndarray:
+        return u_start + to_u @ z
+
+    def cost(z: np.ndarray) -> float:
+        return weight * float(np.sum((_internal_force(u_of(z), theta) - f) ** 2))
+
+    def cost_grad(z: np.ndarray) -> np.ndarray:
+        model, jac = _internal_force_jac(u_of(z), theta)
+        return 2.0 * weight * (jac @ to_u).T @ (model - f)
+
+    def cost_hess(z: np.ndarray) -> np.ndarray:  # Gauss-Newton: the residuals are small at the optimum
+        jac = _internal_force_jac(u_of(z), theta)[1] @ to_u
+        return 2.0 * weight * jac.T @ jac
+
+    cons = optimize.NonlinearConstraint(
+        lambda z: _constraints(u_of(z), theta_grid),
+        _LOWER_BOUNDS,
+        np.inf,
+        jac=lambda z: _constraints_jac(u_of(z), theta_grid) @ to_u,
+        hess=lambda z, v: to_u.T @ _constraints_hess(u_of(z), v, theta_grid) @ to_u,
+    )
+    res = optimize.minimize(
+        cost,
+        np.zeros(4),
+        jac=cost_grad,
+        hess=cost_hess,
+        method="trust-constr",
+        constraints=[cons],
+        options={"maxiter": 400, "gtol": 1e-6, "xtol": 1e-6, "initial_barrier_parameter": barrier, "initial_barrier_tolerance": barrier},
+    )
+    info = {"method": "trust-constr", "success": bool(res.success), "message": str(res.message), "nit": int(res.nit)}
+    return u_of(res.x), info
+
+
 # ---------------------------------------------------------------- sweep reduction
 def _cycle_starts(angle_deg: np.ndarray) -> np.ndarray:
     """Indices where each sweep cycle starts (the lowest angle before each
@@ -491,77 +587,9 @@ def fit_ga_model(
     f = bins.midway_force_n / scale_n
     theta_grid = np.radians(np.linspace(lo, hi, _CONSTRAINT_GRID_N))
 
-    guesses = _initial_guesses(theta, f)
-    if not guesses:
-        guesses = [np.array([0.0, 0.0, 1.0, 0.0])]  # f = sin(theta): a plain pendulum with a constant moment arm
-    u0 = guesses[0]
-    # Weight the residuals by the scatter of the starting fit (floored at 1e-5 of
-    # the peak force), a chi-square-like cost, and whiten the variables with the
-    # starting Jacobian's SVD (u = u0 + T z): the form is ill-conditioned
-    # (condition number 1e2-1e4), and without this the interior-point iterations
-    # crawl along the weakest direction and stop far from the optimum.
-    weight = 1.0 / max(float(np.mean((_internal_force(u0, theta) - f) ** 2)), 1e-10)
-    _, sv, vt = np.linalg.svd(_internal_force_jac(u0, theta)[1] * math.sqrt(weight), full_matrices=False)
-    to_u = vt.T / np.maximum(sv, 1e-12 * sv[0])
-
-    def u_of(z: np.ndarray) -> np.ndarray:
-        return u0 + to_u @ z
-
-    def cost(z: np.ndarray) -> float:
-        return weight * float(np.sum((_internal_force(u_of(z), theta) - f) ** 2))
-
-    def cost_grad(z: np.ndarray) -> np.ndarray:
-        model, jac = _internal_force_jac(u_of(z), theta)
-        return 2.0 * weight * (jac @ to_u).T @ (model - f)
-
-    def cost_hess(z: np.ndarray) -> np.ndarray:  # Gauss-Newton: the residuals are small at the optimum
-        jac = _internal_force_jac(u_of(z), theta)[1] @ to_u
-        return 2.0 * weight * jac.T @ jac
-
-    def constraint_u(u: np.ndarray) -> np.ndarray:
-        c, beta, p, q = u
-        x = np.cos(c + theta_grid)
-        return np.concatenate([math.cos(beta) + math.sin(beta) * x, p + q * x])
-
-    def constraint_jac_u(u: np.ndarray) -> np.ndarray:
-        c, beta, p, q = u
-        x, sx = np.cos(c + theta_grid), np.sin(c + theta_grid)
-        zero = np.zeros_like(x)
-        den_rows = np.column_stack([-math.sin(beta) * sx, -math.sin(beta) + math.cos(beta) * x, zero, zero])
-        num_rows = np.column_stack([-q * sx, zero, np.ones_like(x), x])
-        return np.vstack([den_rows, num_rows])
-
-    def constraint_hess_u(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        c, beta, p, q = u
-        x, sx = np.cos(c + theta_grid), np.sin(c + theta_grid)
-        v_den, v_num = v[:_CONSTRAINT_GRID_N], v[_CONSTRAINT_GRID_N:]
-        h = np.zeros((4, 4))
-        h[0, 0] = v_den @ (-math.sin(beta) * x) + v_num @ (-q * x)
-        h[0, 1] = h[1, 0] = v_den @ (-math.cos(beta) * sx)
-        h[1, 1] = v_den @ (-math.cos(beta) - math.sin(beta) * x)
-        h[0, 3] = h[3, 0] = v_num @ (-sx)
-        return h
-
-    lower = np.concatenate([np.full(_CONSTRAINT_GRID_N, _DENOMINATOR_BOUND), np.full(_CONSTRAINT_GRID_N, _NUMERATOR_BOUND)])
-    cons = optimize.NonlinearConstraint(
-        lambda z: constraint_u(u_of(z)),
-        lower,
-        np.inf,
-        jac=lambda z: constraint_jac_u(u_of(z)) @ to_u,
-        hess=lambda z, v: to_u.T @ constraint_hess_u(u_of(z), v) @ to_u,
-    )
-    res = optimize.minimize(
-        cost,
-        np.zeros(4),
-        jac=cost_grad,
-        hess=cost_hess,
-        method="trust-constr",
-        constraints=[cons],
-        options={"maxiter": 400, "gtol": 1e-8, "xtol": 1e-10},
-    )
-    u_best = u_of(res.x)
-    feasible = bool(np.all(constraint_u(u_best) >= lower - 1e-9))
-    optimizer_info = {"method": "trust-constr", "success": bool(res.success), "message": str(res.message), "nit": int(res.nit)}
+    u_best, optimizer_info = _constrained_fit(theta, f, theta_grid)
+    g = _constraints(u_best, theta_grid)
+    feasible = bool(np.all(g >= _LOWER_BOUNDS - 1e-9))
     if not feasible:
         problems.append("the optimiser found no parameters that keep the denominator and square-root argument positive over the swept range")
 
@@ -573,7 +601,6 @@ def fit_ga_model(
         return failed(cycles, bins, n_used)
     problems.extend(check_ga_params(params, (lo, hi)))
 
-    g = constraint_u(u_best)
     den_grid, num_grid = g[:_CONSTRAINT_GRID_N], g[_CONSTRAINT_GRID_N:]
     if feasible and np.min(den_grid) <= _DENOMINATOR_BOUND * 1.05:
         at = np.degrees(theta_grid[int(np.argmin(den_grid))])
