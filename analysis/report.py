@@ -15,7 +15,7 @@ from analysis.study import StudyResults, Table, by_condition, write_tables
 def figure_svg(fig: Figure) -> str:
     """The figure as an inline <svg> element (text kept as text, so it stays searchable and sharp)."""
     buf = io.StringIO()
-    fig.savefig(buf, format="svg", bbox_inches="tight")
+    fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None})
     svg = buf.getvalue()
     return svg[svg.index("<svg"):]
 

@@ -12,10 +12,13 @@ What is measured per kind (metric names carry their unit):
 - ramp (bench): ramp_rmse_n
 - force_sine (bench): gain_db, phase_deg, force_error_neg_pct, force_error_pos_pct, lag_s
 - pendulum: angle_rmse_deg, force_rmse_n
-- mjt (suit): angle_rmse_deg, force_rmse_n, sparc_angle, sparc_force
+- mjt (suit): angle_rmse_deg, force_rmse_n, sparc_angle, sparc_force (SPARC of each movement, out and
+  back, on its own, then averaged; a movement's window is the reference's move widened by 0.25 s
+  before and 0.5 s after)
 - sine (suit): angle_rmse_deg, force_rmse_n, sparc_angle, sparc_force, gain_db / phase_deg (angle),
   angle_gain_db, angle_phase_deg, force_gain_db, force_phase_deg, force_error_neg_pct,
   force_error_pos_pct, lag_s
+SPARC is taken of the speed profile |d/dt| of the filtered angle (deg/s) or force (N/s).
 Force metrics on the suit compare the measured cable force with the G/A
 reference from the measured angle (`force_ref_n` in the telemetry); in the
 `unpowered` condition the cable is untethered, so there are none.
@@ -213,16 +216,39 @@ def _speed_sparc(x: np.ndarray) -> float:
     return m.sparc(np.abs(signals.derivative(x, RATE_HZ)), RATE_HZ)
 
 
-def _tracking(data: _TrialData, with_force: bool, with_sparc: bool) -> dict[str, Any]:
+MOVE_PRE_S, MOVE_POST_S = 0.25, 0.5  # a movement's window: the reference's move, widened by these
+
+
+def movement_windows(ref_angle_deg: np.ndarray, threshold: float = 0.01) -> list[slice]:
+    """The reference's movements: runs where its speed exceeds `threshold` x its peak speed,
+    widened by MOVE_PRE_S before and MOVE_POST_S after (the person's lag), in samples of the 200 Hz grid."""
+    speed = np.abs(signals.derivative(ref_angle_deg, RATE_HZ))
+    if speed.size == 0 or speed.max() <= 0:
+        return []
+    moving = np.concatenate([[False], speed > threshold * speed.max(), [False]])
+    edges = np.flatnonzero(np.diff(moving.astype(np.int8)))
+    pre, post = int(MOVE_PRE_S * RATE_HZ), int(MOVE_POST_S * RATE_HZ)
+    return [slice(max(0, a - pre), min(speed.size, b + post)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+
+
+def _sparc_per_movement(x: np.ndarray, windows: list[slice]) -> float:
+    """Mean SPARC over the movements (each out and each back move on its own), or of the whole span without them."""
+    if not windows:
+        return _speed_sparc(x)
+    return float(np.mean([_speed_sparc(x[w]) for w in windows]))
+
+
+def _tracking(data: _TrialData, with_force: bool, with_sparc: bool, per_movement: bool = False) -> dict[str, Any]:
     out: dict[str, Any] = {}
     if data.ref_angle_deg is not None:
         out["angle_rmse_deg"] = m.rmse(data.ref_angle_deg, data.angle_deg)
+    windows = movement_windows(data.ref_angle_deg) if per_movement and data.ref_angle_deg is not None else []
     if with_sparc:
-        out["sparc_angle"] = _speed_sparc(data.angle_deg)
+        out["sparc_angle"] = _sparc_per_movement(data.angle_deg, windows)
     if with_force:
         out["force_rmse_n"] = m.rmse(data.force_ref_n, data.force_n)
         if with_sparc:
-            out["sparc_force"] = _speed_sparc(data.force_n)
+            out["sparc_force"] = _sparc_per_movement(data.force_n, windows)
     return out
 
 
@@ -262,7 +288,7 @@ def trial_metrics(kind: str, condition: str | None, data: _TrialData, params: Ma
     if kind == "pendulum":
         return {"amplitude_deg": _f(params, "target_deg"), **_tracking(data, True, with_sparc=False)}, {}
     if kind == "mjt":
-        return {"target_deg": _f(params, "target_deg"), **_tracking(data, powered, with_sparc=True)}, {}
+        return {"target_deg": _f(params, "target_deg"), **_tracking(data, powered, with_sparc=True, per_movement=True)}, {}
     if kind == "sine":
         return _sine(data, params, powered), {}
     return {}, {}

@@ -98,3 +98,18 @@ def test_other_mcap_is_refused_with_a_message(tmp_path: Path) -> None:
     junk.write_bytes(b"hello world")
     with pytest.raises(ArchiveError, match="not an MCAP"):
         analyse_file(junk)
+
+
+def test_sparc_of_an_out_and_back_move_is_taken_per_movement() -> None:
+    from analysis.session_report import RATE_HZ, _sparc_per_movement, movement_windows
+
+    t = np.arange(0, 6, 1 / RATE_HZ)
+    up = np.clip((t - 1.0) / 1.2, 0, 1)
+    down = np.clip((t - 3.5) / 1.2, 0, 1)
+    mj = lambda x: 10 * x**3 - 15 * x**4 + 6 * x**5  # noqa: E731
+    ref = 60 * (mj(up) - mj(down))
+    windows = movement_windows(ref)
+    assert len(windows) == 2
+    assert _sparc_per_movement(ref, windows) == pytest.approx(-1.4058, abs=0.02)
+    # the whole span (two movements) is rougher, which is why moves are measured one by one
+    assert _sparc_per_movement(ref, []) < -2.0
