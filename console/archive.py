@@ -516,7 +516,7 @@ class ArchiveWriter:
         self._write_raw(summary + fb.end() + MCAP0_MAGIC)
 
 
-def repair(path: Path, out_path: Path | None = None) -> tuple[Path, Any]:
+def repair(path: Path, out_path: Path | None = None, raw: Any = None) -> tuple[Path, Any]:
     """Write a complete, indexed copy of a (possibly killed) archive beside it.
 
     Everything the salvage reader recovers is copied: metadata, attachments, every
@@ -524,7 +524,8 @@ def repair(path: Path, out_path: Path | None = None) -> tuple[Path, Any]:
     Returns the new path and the recovered `analysis.archive.RawArchive`."""
     from analysis.archive import read_raw
 
-    raw = read_raw(Path(path))
+    if raw is None:
+        raw = read_raw(Path(path))
     if out_path is None:
         stem = Path(path).stem
         out_path = Path(path).with_name(f"{stem}_repaired.mcap")
