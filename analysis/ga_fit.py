@@ -5,7 +5,7 @@ The sweep: a position controller lifts the relaxed arm from 10 to 90 deg in
 at ~200 Hz. Sheath friction makes the lifting curve sit above the lowering
 curve; the arm's weight is the curve midway between them. Steps:
 
-1. Smooth the angle (Savitzky-Golay, 0.1 s) and find the cycles: rising
+1. Smooth the angle (quadratic Savitzky-Golay, 0.25 s) and find the cycles: rising
    crossings of the sweep's mid-angle with a Schmitt band of 10 % of the span;
    a cycle ends at the lowest angle between two rising crossings. The first
    cycle (the arm settling into the cuff) is discarded.
@@ -546,14 +546,16 @@ def fit_ga_model(
         return failed()
     finite = np.isfinite(angle) & np.isfinite(force)
     angle, force = angle[finite], force[finite]
-    window = max(5, int(round(0.1 * sample_rate_hz)) | 1)
+    window = max(5, int(round(0.25 * sample_rate_hz)) | 1)
     if angle.size < 2 * window:
         problems.append(f"only {angle.size} finite samples: accepted at least {2 * window} (a sweep of several seconds at {sample_rate_hz:g} Hz)")
         return failed()
 
-    smooth = signal.savgol_filter(angle, window, 2)
+    # IMU noise would smear the bins and flip the branch of slow samples: bin and
+    # split on a 0.25 s quadratic Savitzky-Golay fit (no lag; its bias on a 5 s sweep is negligible)
+    angle = signal.savgol_filter(angle, window, 2)
     velocity_deg_s = signal.savgol_filter(angle, window, 2, deriv=1, delta=1.0 / sample_rate_hz)
-    starts = _cycle_starts(smooth)
+    starts = _cycle_starts(angle)
     cycles = len(starts)
     discarded = False
     if discard_first_cycle:

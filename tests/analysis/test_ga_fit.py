@@ -64,6 +64,7 @@ def test_noisy_sweep_recovers_the_curve_and_discards_the_first_cycle():
     force = measured(angle, curve, hysteresis_n=6.0, noise_n=1.5, seed=3)
     first = slice(0, angle.size // 3)
     force[first] += 15.0  # the arm settling into the cuff: the first cycle is off
+    angle = angle + np.random.default_rng(4).normal(0.0, 1.0, angle.size)  # IMU noise
     fit = fit_ga_model(angle, force)
     assert fit.ok, fit.problems
     assert fit.rmse_n < 0.5
