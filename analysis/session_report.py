@@ -415,6 +415,12 @@ def analyse_archive(archive: Archive) -> SessionResult:
             target_traces.append((condition, _f(params, "target_deg"), data.ref_angle_deg, data.angle_deg))
     if not trials:
         problems.append(f"{archive.path.name}: no trials found in /events")
+    elif not any(t.kind in ANALYSED_KINDS for t in trials):
+        kinds = ", ".join(sorted({t.kind for t in trials}))
+        problems.append(
+            f"{archive.path.name}: a '{protocol}' session ({kind}) holds only {kinds} trials, which have no study "
+            f"metrics; analyze measures {', '.join(ANALYSED_KINDS)} trials"
+        )
     return SessionResult(
         session=session_id, path=archive.path, protocol=protocol, kind=kind, participant=participant,
         complete=archive.complete, note=archive.note, trials=trials,

@@ -113,3 +113,16 @@ def test_sparc_of_an_out_and_back_move_is_taken_per_movement() -> None:
     assert _sparc_per_movement(ref, windows) == pytest.approx(-1.4058, abs=0.02)
     # the whole span (two movements) is rougher, which is why moves are measured one by one
     assert _sparc_per_movement(ref, []) < -2.0
+
+
+def test_a_session_of_another_kind_says_what_is_measured(tmp_path: Path) -> None:
+    from synthetic_sessions import SyntheticSession, SyntheticTrial, write_session
+
+    def sig(t: np.ndarray) -> dict[str, np.ndarray]:
+        return {"angle_deg": np.zeros_like(t), "force_n": np.full_like(t, 20.0), "force_ref_n": np.zeros_like(t)}
+
+    trials = [SyntheticTrial("friction_speed", None, 2.0, {"speed_m_s": 0.01}, sig, reference="cable_speed")]
+    p = write_session(tmp_path / "F_friction-id.mcap", SyntheticSession("friction-id", "bench", "F", trials))
+    res = analyse_file(p)
+    assert res.trials[0].metrics == {}
+    assert "holds only friction_speed trials" in res.problems[0] and "analyze measures step" in res.problems[0]
