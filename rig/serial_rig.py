@@ -55,7 +55,7 @@ class SerialRig(Rig):
         command_timeout_s: float = 0.25,
         command_tries: int = 4,
         handshake_timeout_s: float = 1.0,
-        silence_timeout_s: float = 0.3,
+        silence_timeout_s: float = 0.5,
     ) -> None:
         if heartbeat_hz < 10.0:
             raise ValueError(f"heartbeat_hz = {heartbeat_hz!r}: the protocol needs 10 Hz or faster")
@@ -388,7 +388,7 @@ class SerialRig(Rig):
         while not self._closing:
             next_beat += self._heartbeat_s
             if self._connected:
-                if _now_s() - self._last_rx_s > self._silence_timeout_s:
+                if _now_s() - self._last_rx_s > self._silence_timeout_s and not self._bytes_waiting():
                     self._lose_link(f"device silent for {self._silence_timeout_s * 1e3:.0f} ms")
                     self.estop()  # it may still hear us
                 else:
@@ -404,6 +404,14 @@ class SerialRig(Rig):
                     time.sleep(0.2)
                     next_beat = _now_s()
             time.sleep(max(0.0, next_beat - _now_s()))
+
+    def _bytes_waiting(self) -> bool:
+        """Bytes the reader has not taken yet: then this process stalled, not the device."""
+        ser = self._serial
+        try:
+            return ser is not None and ser.in_waiting > 0
+        except (serial.SerialException, OSError, TypeError):
+            return False
 
     # --- commands -----------------------------------------------------------------------------------------------------
     def _send_tracked(self, msg: wire.Message) -> _Pending:
