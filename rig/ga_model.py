@@ -29,8 +29,11 @@ The per-person fitted form (six parameters, fitted by ``analysis.ga_fit``)::
 
 Behaviour near 0 deg and where the model is invalid
 ---------------------------------------------------
-Near ``theta = 0`` the moment arm ``b sin(rho)`` can vanish (it does when
-``phi = 0``) and ``F_ref`` is 0/0 or diverges. Below ``min_angle_deg`` of the
+The moment arm ``b sin(rho) = a b |sin(phi + theta)| / L`` vanishes at
+``phi + theta = 0``: with ``phi = 0`` the geometric ``F_ref`` is 0/0 at
+``theta = 0`` (its limit, ``tau_max (a + b) / (a b)``, is finite only because
+the straight-arm torque vanishes too; any torque error there makes it diverge),
+and a fitted form says nothing below the sweep's 10 deg. Below ``min_angle_deg`` of the
 configuration, and wherever the model's own terms are not positive (moment arm
 <= 1e-9 m; for the fitted form a denominator ``d1 + d2 cos(c + theta)`` or a
 square-root argument <= 0, i.e. outside the range it was fitted on), these
