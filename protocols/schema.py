@@ -341,11 +341,18 @@ def _check_trials(c: _Checker, spec: BlockSpec, path: str) -> None:
 def parse_protocol(text: str, name: str, source_path: Path | None = None) -> Protocol:
     """Parse and validate protocol TOML `text`; raises `ProtocolError` listing every problem."""
     label = str(source_path) if source_path is not None else name
-    c = _Checker(label)
     try:
         d = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ProtocolError([f"{label}: not valid TOML: {e}"]) from None
+    return protocol_from_dict(d, name, source_path, text)
+
+
+def protocol_from_dict(d: Mapping[str, Any], name: str, source_path: Path | None = None, source_text: str = "") -> Protocol:
+    """Validate an already-parsed protocol table (what `tomllib` returns); raises `ProtocolError`."""
+    c = _Checker(str(source_path) if source_path is not None else name)
+    if not isinstance(d, Mapping):
+        raise ProtocolError([f"{c.label}: (top): wrong type, {_type_name(d)} (got {d!r}; accepted a table)"])
     c.keys(d, TOP_KEYS, "")
     description = c.string(d, "description", "description")
     kind = c.string(d, "kind", "kind", PROTOCOL_KINDS)
@@ -370,7 +377,7 @@ def parse_protocol(text: str, name: str, source_path: Path | None = None) -> Pro
             c.bad("conditions.names", "not a non-empty list", raw, "a list of " + ", ".join(CONDITIONS))
         else:
             ok = [c.string({"x": x}, "x", f"conditions.names[{i}]", CONDITIONS) for i, x in enumerate(raw)]
-            if len(set(raw)) != len(raw) and all(isinstance(x, str) for x in raw):
+            if all(isinstance(x, str) for x in raw) and len(set(raw)) != len(raw):
                 c.bad("conditions.names", "a condition is listed twice", raw, "each condition once")
             if kind == "bench" and "unpowered" in raw:
                 c.bad("conditions.names", "on the bench a condition is a controller", raw, "DF, DFF, IF")
@@ -395,7 +402,7 @@ def parse_protocol(text: str, name: str, source_path: Path | None = None) -> Pro
         raise ProtocolError(c.problems)
     return Protocol(
         name=name, kind=kind, end_effector=end_effector, description=description, conditions=names,
-        preview_s=preview_s, source_path=source_path, source_text=text, order=order,
+        preview_s=preview_s, source_path=source_path, source_text=source_text, order=order,
         rest_between_s=rest_between_s, rest_cue=rest_cue, assistance=assistance, seed=seed,
         rest_angle_deg=rest_angle_deg, approach_speed_deg_s=approach_speed, blocks=tuple(blocks),
     )

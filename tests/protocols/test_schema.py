@@ -1,12 +1,17 @@
 """Validation: every class of bad input gets `FILE: key.path: problem (got X; accepted Y)`."""
 from __future__ import annotations
 
+import copy
 import re
+import tomllib
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from protocols import ProtocolError, load_protocol, parse_protocol
+from protocols.schema import protocol_from_dict
 
 GOOD = """\
 description = "a small valid protocol"
@@ -191,3 +196,79 @@ def test_the_readme_example_protocol_is_valid() -> None:
 def test_absurd_repetitions_are_refused(tmp_path: Path) -> None:
     m = one_problem(tmp_path, GOOD.replace("repetitions = 2", "repetitions = 1000000000"))
     assert m["path"] == "blocks[0].repetitions" and "10000" in m["accepted"]
+
+
+_values = st.one_of(
+    st.integers(-10**6, 10**6), st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=6), st.booleans(),
+    st.lists(st.one_of(st.integers(-5, 300), st.floats(-5, 300), st.text(max_size=3), st.sampled_from(["DF", "IF"]),
+                       st.lists(st.integers(), max_size=2), st.dictionaries(st.text(max_size=2), st.integers(), max_size=1)),
+             max_size=4),
+    st.dictionaries(st.sampled_from(["linspace", "logspace", "x"]),
+                    st.lists(st.one_of(st.integers(-5, 300), st.floats(-5, 300)), max_size=4), max_size=2),
+)
+_paths = st.sampled_from(
+    [("description",), ("kind",), ("end_effector",), ("preview_s",), ("assistance",), ("seed",), ("rest_angle_deg",),
+     ("approach_speed_deg_s",), ("conditions",), ("conditions", "names"), ("conditions", "order"),
+     ("conditions", "rest_between_s"), ("blocks",), ("blocks", 0), ("blocks", 0, "trial"), ("blocks", 0, "scope"),
+     ("blocks", 0, "repetitions"), ("blocks", 0, "shuffle"), ("blocks", 0, "controller"), ("blocks", 0, "condition"),
+     ("blocks", 0, "skip_s"), ("blocks", 0, "skip_cycles"), ("blocks", 0, "rest_after_s"), ("blocks", 0, "reference"),
+     ("blocks", 0, "reference", "target_deg"), ("blocks", 0, "reference", "start_deg"),
+     ("blocks", 0, "reference", "peak_speed_deg_s"), ("blocks", 0, "reference", "hold_s"),
+     ("blocks", 0, "reference", "frequency_hz"), ("blocks", 0, "reference", "duration_s"),
+     ("blocks", 0, "reference", "offset_deg"), ("blocks", 0, "reference", "amplitude_deg"),
+     ("blocks", 1, "reference"), ("blocks", 1, "skip_cycles"), ("blocks", 1, "scope"), ("unknown",)])
+
+
+def _set(d: dict, path: tuple, value: object) -> None:
+    """Put `value` at `path` if the path still exists (an earlier edit may have replaced its parent)."""
+    target: object = d
+    for key in path[:-1]:
+        if isinstance(target, dict) and isinstance(key, str) and key in target:
+            target = target[key]
+        elif isinstance(target, list) and isinstance(key, int) and key < len(target):
+            target = target[key]
+        else:
+            return
+    last = path[-1]
+    if isinstance(target, dict) and isinstance(last, str):
+        target[last] = value
+    elif isinstance(target, list) and isinstance(last, int) and last < len(target):
+        target[last] = value
+
+
+SINES = """\
+description = "sines after a calibration"
+kind = "suit"
+end_effector = "suit"
+[conditions]
+names = ["unpowered"]
+[[blocks]]
+name = "sweep"
+trial = "sine"
+skip_cycles = 1
+[blocks.reference]
+frequency_hz = { linspace = [0.1, 1.0, 4] }
+duration_s = [30, 20, 20, 20]
+offset_deg = 50
+amplitude_deg = 40
+[[blocks]]
+name = "calibration"
+trial = "calibration"
+scope = "once"
+controller = "position"
+"""
+
+
+@settings(max_examples=300, deadline=None)
+@given(base=st.sampled_from([GOOD, SINES]), edits=st.lists(st.tuples(_paths, _values), min_size=1, max_size=3))
+def test_any_bad_value_gives_problems_never_an_exception(base: str, edits) -> None:
+    d = copy.deepcopy(tomllib.loads(base))
+    for path, value in edits:
+        _set(d, path, value)
+    try:
+        protocol = protocol_from_dict(d, "fuzz")
+    except ProtocolError as e:
+        assert e.problems and all(p.startswith("fuzz: ") for p in e.problems)
+        return
+    expanded = protocol.expand(seed=1)
+    assert all(t.duration_s > 0 for t in expanded.trials)
