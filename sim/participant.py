@@ -176,7 +176,8 @@ S_NOISE_POLE = 21
 S_NOISE_GAIN = 22
 S_DISPLAY_ANGLE = 23  # the angle the screen shows (IMU), written by the caller before each call; NaN = none
 S_HEADER = 24
-BUFFER_LEN = 1024
+BUFFER_LEN = 1024  # a power of two: slots are count & BUFFER_MASK
+BUFFER_MASK = BUFFER_LEN - 1
 S_BUF_T = S_HEADER
 S_BUF_ANGLE = S_HEADER + BUFFER_LEN
 S_BUF_PLAN = S_HEADER + 2 * BUFFER_LEN
@@ -399,7 +400,7 @@ def _perceived_ref(ref_t_s: np.ndarray, ref_angle_rad: np.ndarray, s: float, s_v
     return r_vis + gain * slope * span
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _plan_eval(st: np.ndarray, t_s: float) -> tuple[float, float, float]:
     """Position, velocity, acceleration of the current plan at t_s (end state held)."""
     u = t_s - st[S_PLAN_T0]
@@ -514,7 +515,9 @@ def participant_torque_nm(p_params: np.ndarray, p_state: np.ndarray, t_s: float,
         dt = 0.0
     st[S_T_LAST] = t_s
 
-    if dt != st[S_DT_CACHED]:  # the call rate is steady: recompute the filter poles only when it changes
+    # The call rate is steady: recompute the filter poles only when it changes (k * dt
+    # clocks differ in the last bits from call to call, hence the tolerance).
+    if abs(dt - st[S_DT_CACHED]) > 1e-9:
         st[S_DT_CACHED] = dt
         tau_learn = p[P_SUPPORT_LEARN_TAU_S]
         st[S_LEARN_GAIN] = 1.0 - math.exp(-dt / tau_learn) if tau_learn > 0.0 else 1.0
@@ -545,7 +548,7 @@ def participant_torque_nm(p_params: np.ndarray, p_state: np.ndarray, t_s: float,
         # Delay line: the person sees their arm on the screen (or, without a screen trace,
         # feels it), and recalls their plan, delay_s late.
         w = int(st[S_BUF_W])
-        slot = w % BUFFER_LEN
+        slot = w & BUFFER_MASK
         st[S_BUF_T + slot] = t_s
         shown = st[S_DISPLAY_ANGLE]
         st[S_BUF_ANGLE + slot] = angle_rad if math.isnan(shown) else shown
@@ -556,10 +559,11 @@ def participant_torque_nm(p_params: np.ndarray, p_state: np.ndarray, t_s: float,
         if r < w - BUFFER_LEN + 1:
             r = w - BUFFER_LEN + 1
         t_seen = t_s - p[P_DELAY_S]
-        while r + 1 < w and st[S_BUF_T + (r + 1) % BUFFER_LEN] <= t_seen:
+        while r + 1 < w and st[S_BUF_T + ((r + 1) & BUFFER_MASK)] <= t_seen:
             r += 1
         st[S_BUF_R] = r
-        e_seen = st[S_BUF_PLAN + r % BUFFER_LEN] - st[S_BUF_ANGLE + r % BUFFER_LEN]
+        slot = r & BUFFER_MASK
+        e_seen = st[S_BUF_PLAN + slot] - st[S_BUF_ANGLE + slot]
 
         # Compensatory loop: integral plus lead on the seen deviation from the plan.
         cmax = p[P_CORRECTION_MAX_RAD]

@@ -97,7 +97,8 @@ IS_N_RELEASED = 6  # samples released so far (the IMU's sequence counter)
 IS_QUEUE_N = 7
 IS_BIAS_POLE = 8
 IS_BIAS_GAIN = 9
-IS_QUEUE = 10  # IMU_QUEUE_LEN entries of (release_t, angle, rate)
+IS_NEXT_EVENT_T = 10  # earliest time anything changes (next sample or release)
+IS_QUEUE = 11  # IMU_QUEUE_LEN entries of (release_t, angle, rate)
 IMU_QUEUE_LEN = 8
 N_IMU_STATE = IS_QUEUE + 3 * IMU_QUEUE_LEN
 
@@ -142,7 +143,7 @@ def new_imu_state() -> np.ndarray:
     return np.zeros(N_IMU_STATE)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def imu_step(imu_params: np.ndarray, imu_state: np.ndarray, t_s: float, angle_rad: float,
              angular_velocity_rad_s: float, noise: np.ndarray) -> tuple[float, float]:
     """Advance the IMU to t_s given the true elevation and rate; return the latest
@@ -150,9 +151,13 @@ def imu_step(imu_params: np.ndarray, imu_state: np.ndarray, t_s: float, angle_ra
     it returns the first sample without delay (a powered-up IMU has an output)."""
     p = imu_params
     st = imu_state
+    # Fast path: nothing to sample and nothing due (most plant-rate calls).
+    if st[IS_STARTED] != 0.0 and t_s < st[IS_NEXT_EVENT_T]:
+        return st[IS_OUT_ANGLE], st[IS_OUT_RATE]
     period = 1.0 / p[I_RATE_HZ]
     if st[IS_STARTED] == 0.0:
         st[IS_STARTED] = 1.0
+        st[IS_NEXT_EVENT_T] = t_s
         st[IS_T_FIRST] = t_s
         st[IS_SAMPLE_INDEX] = 0.0
         st[IS_BIAS_RAD] = p[I_BIAS0_RAD]
@@ -166,7 +171,8 @@ def imu_step(imu_params: np.ndarray, imu_state: np.ndarray, t_s: float, angle_ra
         st[IS_BIAS_GAIN] = p[I_BIAS_SD_RAD] * math.sqrt(1.0 - a * a)
     # Sample instants on an integer grid (no accumulated rounding); 1 ns tolerance
     # for callers whose clock is k * dt in floating point.
-    if t_s >= st[IS_T_FIRST] + st[IS_SAMPLE_INDEX] * period - 1e-9:
+    next_sample_t = st[IS_T_FIRST] + st[IS_SAMPLE_INDEX] * period - 1e-9
+    if t_s >= next_sample_t:
         st[IS_BIAS_RAD] = st[IS_BIAS_POLE] * st[IS_BIAS_RAD] + st[IS_BIAS_GAIN] * noise[0]
         meas_angle = (1.0 + p[I_SCALE_ERROR]) * angle_rad + st[IS_BIAS_RAD] + p[I_WHITE_SD_RAD] * noise[1]
         meas_rate = angular_velocity_rad_s + p[I_RATE_BIAS_RAD_S] + p[I_RATE_WHITE_SD_RAD_S] * noise[2]
@@ -192,6 +198,10 @@ def imu_step(imu_params: np.ndarray, imu_state: np.ndarray, t_s: float, angle_ra
             st[IS_QUEUE + j - 3 * released] = st[IS_QUEUE + j]
         st[IS_QUEUE_N] = n - released
         st[IS_N_RELEASED] += released
+    next_event = st[IS_T_FIRST] + st[IS_SAMPLE_INDEX] * period - 1e-9
+    if st[IS_QUEUE_N] > 0.0 and st[IS_QUEUE] - 1e-9 < next_event:
+        next_event = st[IS_QUEUE] - 1e-9
+    st[IS_NEXT_EVENT_T] = next_event
     return st[IS_OUT_ANGLE], st[IS_OUT_RATE]
 
 
@@ -242,7 +252,7 @@ def new_load_cell_state() -> np.ndarray:
     return np.zeros(N_LOAD_CELL_STATE)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def load_cell_step(lc_params: np.ndarray, lc_state: np.ndarray, t_s: float, force_n: float,
                    noise: np.ndarray) -> float:
     """Measured cable force (N) at t_s given the true tension force_n: amplifier
@@ -255,7 +265,7 @@ def load_cell_step(lc_params: np.ndarray, lc_state: np.ndarray, t_s: float, forc
         st[LS_T_LAST] = t_s
     dt = t_s - st[LS_T_LAST]
     if dt > 0.0:
-        if dt != st[LS_DT_CACHED]:
+        if abs(dt - st[LS_DT_CACHED]) > 1e-9:  # steady call rate; k * dt clocks jitter in the last bits
             st[LS_DT_CACHED] = dt
             st[LS_GAIN] = 1.0 - math.exp(-2.0 * math.pi * p[L_BANDWIDTH_HZ] * dt)
         st[LS_FILTERED_N] += st[LS_GAIN] * (force_n - st[LS_FILTERED_N])
@@ -313,7 +323,7 @@ def new_encoder_state() -> np.ndarray:
     return np.zeros(N_ENCODER_STATE)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def encoder_step(enc_params: np.ndarray, enc_state: np.ndarray, t_s: float,
                  cable_position_m: float) -> tuple[float, float]:
     """Cable speed (m/s, + = pulling) and motor speed (rpm) from the encoder count of
@@ -321,15 +331,15 @@ def encoder_step(enc_params: np.ndarray, enc_state: np.ndarray, t_s: float,
     control period; held between control ticks."""
     p = enc_params
     st = enc_state
-    count = math.floor(cable_position_m / p[E_M_PER_COUNT])
     if st[ES_STARTED] == 0.0:
         st[ES_STARTED] = 1.0
         st[ES_T_LAST] = t_s
-        st[ES_COUNT_LAST] = count
+        st[ES_COUNT_LAST] = math.floor(cable_position_m / p[E_M_PER_COUNT])
         return 0.0, 0.0
     elapsed = t_s - st[ES_T_LAST]
     period = p[E_CONTROL_PERIOD_S]
     if elapsed >= period * (1.0 - 1e-6):
+        count = math.floor(cable_position_m / p[E_M_PER_COUNT])
         # The firmware divides by its nominal period, not the measured one.
         speed = (count - st[ES_COUNT_LAST]) * p[E_M_PER_COUNT] / (period * round(elapsed / period))
         st[ES_SPEED_M_S] = speed
