@@ -1,6 +1,6 @@
 """`exoconsole protocols`: list, show and check protocol files.
 
-    exoconsole protocols [--protocol-dir DIR]...
+    exoconsole protocols [list] [--protocol-dir DIR]...
     exoconsole protocols show NAME|PATH [--participant N] [--seed S] [--condition C]... [--json]
     exoconsole protocols check PATH|NAME|DIR...
 
@@ -36,12 +36,23 @@ def protocol_dirs(args: argparse.Namespace) -> list[Path]:
     return list(getattr(args, "protocol_dirs", []) or []) + list(getattr(args, "protocol_dirs_sub", []) or [])
 
 
+def protocol_dir_problems(args: argparse.Namespace) -> list[str]:
+    """A `--protocol-dir` that is not a directory is a typo to report, not to skip silently."""
+    return [f"--protocol-dir: not a directory (got {str(d)!r}; accepted an existing directory of .toml files)"
+            for d in protocol_dirs(args) if not d.is_dir()]
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("protocols", help="list, show and check protocol files",
                        description="List the built-in and user protocols, show one expanded, or check files.")
     add_protocol_dir_argument(p)
     p.set_defaults(func=_list)
     actions = p.add_subparsers(dest="protocols_action", metavar="ACTION", parser_class=type(p))
+
+    listing = actions.add_parser("list", help="list the protocols (the same as no ACTION)",
+                                 description="List the built-in and user protocols.")
+    add_protocol_dir_argument(listing, "protocol_dirs_sub")
+    listing.set_defaults(func=_list)
 
     show = actions.add_parser("show", help="print the expanded trial list of a protocol",
                               description="Expand a protocol for one participant or seed and print its trials.")
@@ -80,6 +91,8 @@ def _report(problems: list[str], what: str) -> int:
 
 
 def _list(args: argparse.Namespace) -> int:
+    if protocol_dir_problems(args):
+        return _report(protocol_dir_problems(args), "list")
     entries = list_protocols(protocol_dirs(args))
     rows = [("NAME", "KIND", "TRIALS", "DURATION", "SOURCE")]
     for e in entries:
@@ -120,6 +133,8 @@ def _print_expanded(e: ExpandedProtocol) -> None:
 
 
 def _show(args: argparse.Namespace) -> int:
+    if protocol_dir_problems(args):
+        return _report(protocol_dir_problems(args), "show")
     try:
         protocol = load_protocol(args.protocol, protocol_dirs(args))
         expanded = protocol.expand(participant_number=args.participant, seed=args.seed, conditions=args.conditions)
@@ -134,7 +149,7 @@ def _show(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    problems: list[str] = []
+    problems: list[str] = protocol_dir_problems(args)
     targets: list[str] = []
     for raw in args.paths:
         path = Path(raw)

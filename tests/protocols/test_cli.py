@@ -30,6 +30,7 @@ def test_list_shows_all_builtins_with_counts(capsys) -> None:
     assert sorted(lines) == sorted(NAMES)
     assert lines["mjt"][1:3] == ["suit", "12"]
     assert lines["bench-step"][1:3] == ["bench", "120"]
+    assert run(capsys, "protocols", "list")[1] == out
 
 
 def test_show_json_is_the_documented_format(capsys) -> None:
@@ -117,3 +118,16 @@ def test_the_installed_command_runs(tmp_path: Path) -> None:
     r = subprocess.run([str(exe), "protocols", "show", "mjt", "--seed", "1", "--json"], capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 0 and json.loads(r.stdout)["seed"] == 1
+
+
+def test_missing_protocol_dir_is_reported(tmp_path: Path, capsys) -> None:
+    code, _, err = run(capsys, "protocols", "--protocol-dir", str(tmp_path / "nope"))
+    assert code == 2 and "--protocol-dir: not a directory" in err
+
+
+def test_a_directory_or_binary_given_as_protocol_is_a_clear_error(tmp_path: Path, capsys) -> None:
+    blob = tmp_path / "blob.toml"
+    blob.write_bytes(b"\xff\xfe\x00binary")
+    for target in (str(tmp_path) + "/", str(blob)):
+        code, _, err = run(capsys, "protocols", "show", target)
+        assert code == 2 and "Traceback" not in err and err.splitlines()[0].startswith(target.rstrip("/"))
