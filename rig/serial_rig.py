@@ -377,9 +377,10 @@ class SerialRig(Rig):
         if not first:
             self.reconnect_report = _describe_hello(hello, reset)
         self._last_rx_s = _now_s()
-        self._connected = True
         if not first and self._config is not None:
-            self._command(wire.Configure(self._config.to_dict()))
+            # configured again before the caller hears the link is back, so its arm() finds a configured rig
+            self._command_sequence([wire.Configure(self._config.to_dict())], while_down=True)
+        self._connected = True
         if not first:
             self._reconnects += 1
 
@@ -422,13 +423,13 @@ class SerialRig(Rig):
     def _command(self, msg: wire.Message, tries: int | None = None) -> None:
         self._command_sequence([msg], tries)
 
-    def _command_sequence(self, msgs: list, tries: int | None = None) -> None:
+    def _command_sequence(self, msgs: list, tries: int | None = None, *, while_down: bool = False) -> None:
         """Send frames in order and wait for every ACK. A frame without a reply is
         sent again together with every frame after it, keeping their order."""
         tries = self._command_tries if tries is None else tries
         start = 0
         for attempt in range(tries):
-            if not self._connected:
+            if not self._connected and not while_down:
                 raise LinkLost(f"serial link to {self.port} is down ({self._down_reason}); reconnecting")
             window = [self._send_tracked(m) for m in msgs[start:]]
             for i, pending in enumerate(window):

@@ -181,6 +181,7 @@ class EmulatedDevice:
         self._watchdog_fired = False  # since the last host session: reported in the next HELLO
         self._was_armed_when_fired = False
         self._armed = False
+        self._reported_faults = 0  # fault bits already announced with a FAULT frame
 
     def _reboot(self) -> None:
         self._reset_requested = False
@@ -239,6 +240,10 @@ class EmulatedDevice:
             self.last_sample = s
             if not self._host_connected:
                 continue
+            raised = faults & ~self._reported_faults
+            self._reported_faults = faults
+            if raised:
+                self._send(wire.FaultReport(s.t_us, faults, s.status, f"fault raised: {Fault(raised).name}"))
             if len(self._outbuf) > _OUTBUF_LIMIT_BYTES:
                 self.counters["telemetry_dropped"] += 1
                 continue

@@ -188,3 +188,17 @@ def test_a_run_over_the_wire_matches_the_in_process_sim() -> None:
     assert rms < RMS_TOLERANCE_N, f"force RMS difference {rms:.2f} N"
     assert abs(fa[after_step].mean() - fb[after_step].mean()) < MEAN_TOLERANCE_N
     assert abs(fa[after_step].mean() - STEP_N) < 0.25 * STEP_N  # and it is a step response at all
+
+
+def test_a_plant_fault_is_announced_with_a_fault_frame(host: Host) -> None:
+    host.hello()
+    cfg = RigConfig(controller="DF", force_limit_n=15.0, telemetry_rate_hz=200)
+    assert isinstance(host.reply_to(host.send(wire.Configure(cfg.to_dict()))), wire.Ack)
+    t0 = host.reply_to(host.send(wire.Arm())).t_us
+    host.send(wire.SetpointsMsg("force_n", (t0 + 20_000,), (60.0,)))
+    reports: list[wire.FaultReport] = []
+    for _ in range(20):
+        host.send(wire.Heartbeat(0))
+        reports += [f.message for f in host.read(0.05) if isinstance(f.message, wire.FaultReport)]
+    assert reports and reports[0].faults & Fault.FORCE_LIMIT and "FORCE_LIMIT" in reports[0].text
+    assert sum("FORCE_LIMIT" in r.text for r in reports) == 1  # announced once, not per sample
