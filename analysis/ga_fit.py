@@ -34,8 +34,9 @@ parameter set into this normalisation, so fits can be compared.
 A fit is not `ok` (and `problems` says why) when there are too few bins or too
 small an angle span, the optimiser fails, the denominator or square-root
 argument is not positive everywhere in the swept range or sits on its
-positivity bound (the data ask for a denominator crossing zero), or the RMSE
-exceeds `max_rmse_n`.
+positivity bound (the data ask for a denominator crossing zero), the RMSE
+exceeds `max_rmse_n`, or just outside the swept range the curve turns invalid
+or shoots up (the arm will go a little beyond the sweep).
 """
 from __future__ import annotations
 
@@ -505,6 +506,32 @@ def bin_sweep(
     )
 
 
+def _extrapolation_problems(
+    params: tuple[float, ...], angle_range_deg: tuple[float, float], peak_n: float, extrapolate_deg: float, max_ratio: float
+) -> list[str]:
+    """Problems of the fitted curve just outside the swept range (see `fit_ga_model`)."""
+    lo, hi = angle_range_deg
+    problems = []
+    for a_deg, b_deg in ((max(lo - extrapolate_deg, 1.0), lo), (hi, min(hi + extrapolate_deg, 179.0))):
+        grid_deg = np.linspace(a_deg, b_deg, 41)
+        theta = np.radians(grid_deg)
+        valid = (denominator(theta, params) > 0) & (sqrt_argument(theta, params) > 0)
+        if not np.all(valid):
+            problems.append(
+                f"the fitted form is invalid at {grid_deg[~valid][0]:.1f} deg, within {extrapolate_deg:g} deg of the swept range "
+                f"{lo:.1f}-{hi:.1f} deg (accepted: valid there)"
+            )
+            continue
+        force = fitted_force_n_array(theta, params)
+        if np.max(force) > max_ratio * peak_n:
+            i = int(np.argmax(force))
+            problems.append(
+                f"the fitted curve rises to {force[i]:.1f} N at {grid_deg[i]:.1f} deg, just outside the swept range "
+                f"(accepted at most {max_ratio:g} x the sweep's peak, {max_ratio * peak_n:.1f} N)"
+            )
+    return problems
+
+
 def geometric_estimate_force_n(angle_deg: np.ndarray, geometric: GAModelConfig) -> np.ndarray:
     """The geometric G/A estimate at full support (N) at angles in degrees, to
     draw beside the fit (0 below the model's minimum angle)."""
@@ -524,6 +551,8 @@ def fit_ga_model(
     min_bins: int = 10,
     min_span_deg: float = 30.0,
     max_rmse_n: float = 5.0,
+    extrapolate_deg: float = 10.0,
+    max_extrapolation_ratio: float = 1.5,
     geometric: GAModelConfig | None = None,
 ) -> GAFit:
     """Fit the six-parameter G/A form to a calibration sweep (module docstring).
@@ -531,6 +560,10 @@ def fit_ga_model(
     angle_deg, force_n: equally long arrays sampled uniformly at
     `sample_rate_hz` (elevation in deg, cable force in N). `geometric`: a
     geometric model whose curve is kept in the result for display.
+    Safety: the arm will leave the swept range a little, so within
+    `extrapolate_deg` of it the fitted form must stay valid and below
+    `max_extrapolation_ratio` times the sweep's peak force (an ill-conditioned
+    fit can otherwise command the force limit just above 90 deg).
     Never raises for bad data: the returned fit has ok=False and problems.
     """
     angle = np.asarray(angle_deg, dtype=np.float64).ravel()
@@ -613,6 +646,7 @@ def fit_ga_model(
         at = np.degrees(theta_grid[int(np.argmin(num_grid))])
         problems.append(f"the square-root argument is held at its positivity bound near {at:.1f} deg: the data ask for a diverging force")
 
+    problems.extend(_extrapolation_problems(params, (lo, hi), scale_n, extrapolate_deg, max_extrapolation_ratio))
     fitted = fitted_force_n_array(theta, params)
     residuals = bins.midway_force_n - fitted
     rmse = float(np.sqrt(np.mean(residuals**2)))

@@ -166,3 +166,13 @@ def test_normalisation_is_a_property_of_the_curve():
         assert normalise_ga_params(params) == pytest.approx(reference)
     assert fitted_force_n_array(theta, reference) == pytest.approx(fitted_force_n_array(theta, TRUE_PARAMS))
     assert reference[0] == pytest.approx(fitted_force_n_array(np.radians([90.0]), TRUE_PARAMS)[0])  # a1 = F(90 deg)
+
+
+def test_rejects_a_curve_that_diverges_just_above_the_sweep():
+    # c = 0, d = (1, 0): arg = 1 - 0.91284 + cos(theta) = 0.08716 + cos(theta) -> 0 at 95 deg
+    # (cos 95 deg = -0.08716); F = 20 sin(theta) / sqrt(arg) is 67.7 N at 90 deg and has no value beyond 95 deg
+    params = (20.0, 0.91284, -1.0, 0.0, 1.0, 0.0)
+    angle = sweep_deg()
+    fit = fit_ga_model(angle, measured(angle, fitted_force_n_array(np.radians(angle), params), 3.0, 0.5))
+    assert not fit.ok
+    assert any("within 10 deg of the swept range" in p or "just outside the swept range" in p for p in fit.problems), fit.problems
