@@ -47,7 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="List the built-in and user protocols, show one expanded, or check files.")
     add_protocol_dir_argument(p)
     p.set_defaults(func=_list)
-    actions = p.add_subparsers(dest="protocols_action", metavar="ACTION", parser_class=type(p))
+    actions = p.add_subparsers(dest="protocols_action", metavar="[ACTION]", parser_class=type(p))
 
     listing = actions.add_parser("list", help="list the protocols (the same as no ACTION)",
                                  description="List the built-in and user protocols.")
