@@ -41,8 +41,13 @@ Every controller has:
   cable speed above ``speed_limit_m_s`` raises `Fault.SPEED_LIMIT`; either
   latches the safe state;
 - the safe state (trip or e-stop, reached on the very next call, i.e. within
-  one control period): current mode at the pretension (motor disabled if the
-  pretension is 0), integral cleared; it latches until `reset_controller`.
+  one control period): **motor disabled**, integral cleared; it latches until
+  `reset_controller` (what `arm()` does). Pretension-only in current mode was
+  the alternative; on the simulated rig it is not safe: when a loaded cable is
+  released the motor runs back, the cable goes slack, and a constant 5 N then
+  accelerates the free 13 kg motor mass until it strikes the end at ~0.1 m/s
+  (~70 N on the fixed point). Disabled, the far end keeps only what the sheath's
+  friction holds (a few N) and a person's arm back-drives the motor freely.
 
 DFF reference feed-forward (`ControllerGains.dff_reference_feedforward`):
 the source's equation is ``P e + I int e + F_ff(v)`` while its text says the
@@ -61,15 +66,52 @@ K_s = 0.09 m/rad is the moment arm of the default cable geometry near 60 deg.
 """
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+from pathlib import Path
 
-import numba
 import numpy as np
 
+import numba
+
+import rig.friction
+import rig.ga_model
 from rig.config import ControllerGains, RigConfig
 from rig.friction import friction_feedforward_n
 from rig.ga_model import GA_N_PARAMS, ga_force_n, pack_ga_params
 from rig.interface import Fault
+
+def drop_stale_jit_cache(module_file: str, dependency_files: list[str]) -> None:
+    """Delete a module's numba cache when a module it calls into has changed.
+
+    numba's ``cache=True`` checks only the source of the cached function's own
+    file, yet a jitted caller carries compiled copies of the jitted functions it
+    calls: after an edit of ``rig/ga_model.py`` the cached controller would keep
+    running the old G/A model. Call at import, before any jitted call. Works on
+    the default cache location (``__pycache__`` next to the source); with
+    NUMBA_CACHE_DIR set it does nothing.
+    """
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return
+    source = Path(module_file)
+    digest = hashlib.sha256()
+    for path in sorted(dependency_files):
+        digest.update(Path(path).read_bytes())
+    cache_dir = source.parent / "__pycache__"
+    stamp = cache_dir / f"{source.stem}.jitdeps"
+    try:
+        if stamp.exists() and stamp.read_text() == digest.hexdigest():
+            return
+        for old in cache_dir.glob(f"{source.stem}.*.nb[ic]"):
+            old.unlink(missing_ok=True)
+        cache_dir.mkdir(exist_ok=True)
+        stamp.write_text(digest.hexdigest())
+    except OSError:
+        pass  # a read-only install: numba then caches elsewhere or not at all
+
+
+drop_stale_jit_cache(__file__, [rig.friction.__file__, rig.ga_model.__file__])
 
 # ---------------------------------------------------------------- codes
 KIND_UNPOWERED = 0
@@ -221,14 +263,9 @@ def _pi_output(state: np.ndarray, p_gain: float, i_gain: float, error: float, fe
 
 
 @numba.njit(cache=True)
-def _safe_output(params: np.ndarray, state: np.ndarray) -> tuple[int, float]:
-    pretension = params[C_PRETENSION]
+def _safe_output(state: np.ndarray) -> tuple[int, float]:
     state[S_INTEGRAL] = 0.0
-    state[S_FORCE_REF] = pretension
-    if pretension > 0.0:
-        state[S_MODE] = MODE_CURRENT
-        state[S_COMMAND] = pretension
-        return MODE_CURRENT, pretension
+    state[S_FORCE_REF] = 0.0
     state[S_MODE] = MODE_DISABLED
     state[S_COMMAND] = 0.0
     return MODE_DISABLED, 0.0
@@ -265,7 +302,7 @@ def controller_step(
             state[S_SAFE] = 1.0
         state[S_FAULTS] = faults
     if state[S_SAFE] != 0.0:
-        return _safe_output(params, state)
+        return _safe_output(state)
 
     if kind == KIND_UNPOWERED:
         state[S_FORCE_REF] = 0.0

@@ -24,7 +24,8 @@ Cable and sheath (one lumped capstan node)
 ------------------------------------------
     motor --k_1-- node (in the sheath) --T_2(s_2)-- end effector (load cell in series)
     T_1 = k_1 max(0, x_m - x_n)
-    T_2 = k_2 s + k_2q s^2  for s = x_n - x_e > 0, else 0      (tension only: slack = 0 N)
+    T_2 = max(0, k_2 s + k_2q s^2 + c_2 ds/dt)  for s = x_n - x_e > 0, else 0
+                                         (tension only: a slack cable carries 0 N)
 The node is massless, so it is placed by force balance, solved by backward Euler
 (stable at any step). Capstan friction with ``E = exp(mu_k Theta)``:
     sliding in  (v_n > 0):  T_1 = E T_2 + F_c + c v_n
@@ -81,6 +82,7 @@ Parameters (index constants PL_*; values are `plant_params` defaults)
 | k_1 | 60 | kN/m | estimate (0.5 m of Dyneema, EA ~30 kN) |
 | k_2 fixed / weight / pendulum | 60 / 20 / 20 | kN/m | estimate |
 | k_2, k_2q suit | 1500 N/m, 1.5e5 N/m^2 | - | estimate: 1.5 N/mm slack-side, ~5 N/mm at 100 N |
+| c_2 suit / others | 250 / 0 | N s/m | estimate: damping ratio ~0.3 of the arm-on-tissue mode (~1.5 Hz) |
 | mu_k Theta, E | 0.30, 1.35 | -, - | estimate (mu 0.2, wrap 86 deg); with eta gives 0.60 transmission |
 | F_c | 1.5 | N | DESIGN.md prototype note |
 | c | 30 | N s/m | estimate: with b_m makes the identified 54.71 kg/s line |
@@ -98,6 +100,11 @@ import math
 import numba
 import numpy as np
 
+import rig.controllers
+import rig.friction
+import rig.ga_model
+import sim.participant
+import sim.sensors
 from rig.controllers import (
     C_KIND,
     C_PRETENSION,
@@ -110,11 +117,14 @@ from rig.controllers import (
     S_FORCE_REF,
     S_SAFE,
     controller_step,
+    drop_stale_jit_cache,
     estop_controller,
 )
 from rig.interface import Fault, Status
 from sim.participant import NOISE_PER_CALL, participant_torque_nm
 from sim.sensors import IMU_NOISE_PER_CALL, encoder_step, imu_step, load_cell_step
+
+drop_stale_jit_cache(__file__, [m.__file__ for m in (rig.controllers, rig.friction, rig.ga_model, sim.participant, sim.sensors)])
 
 G_M_S2 = 9.80665
 
@@ -163,7 +173,8 @@ PL_EXP_I = 34  # exp(-dt / tau_i), precomputed
 PL_D0 = 35  # d(0), precomputed
 PL_COS_PHI = 36
 PL_SIN_PHI = 37
-PL_N_PARAMS = 38
+PL_C2 = 38  # damper of the end segment (suit and tissue), N s/m
+PL_N_PARAMS = 39
 
 # ---------------------------------------------------------------- plant state
 X_XM = 0
@@ -262,6 +273,7 @@ def plant_params(
     p[PL_EE] = ee
     p[PL_K2] = {EE_FIXED: 60e3, EE_WEIGHT: 20e3, EE_PENDULUM: 20e3, EE_SUIT: 1500.0}[ee]
     p[PL_K2Q] = 1.5e5 if ee == EE_SUIT else 0.0
+    p[PL_C2] = 250.0 if ee == EE_SUIT else 0.0
     p[PL_E_CAPSTAN] = math.exp(0.30)
     p[PL_F_C] = 1.5
     p[PL_C_VISC] = 30.0
@@ -327,15 +339,25 @@ def cable_end_position_m(p: np.ndarray, x: np.ndarray) -> float:
 
 
 @numba.njit(cache=True)
-def _node_residual(x: float, x0: float, xm: float, xe: float, k1: float, k2: float, k2q: float,
+def end_segment_tension_n(s: float, k_eff: float, kq: float, c0: float) -> float:
+    """T_2 = max(0, k_q s^2 + k_eff s - c0) for s > 0, else 0: the elastic end segment
+    with its damper folded in (k_eff = k_2 + c_2/dt, c0 = c_2/dt max(s_old, 0))."""
+    if s <= 0.0:
+        return 0.0
+    t = s * (k_eff + kq * s) - c0
+    return t if t > 0.0 else 0.0
+
+
+@numba.njit(cache=True)
+def _node_residual(x: float, x0: float, xm: float, xe: float, k1: float, k_eff: float, kq: float, c0: float,
                    alpha: float, beta: float, c_dt: float) -> float:
     t1 = k1 * (xm - x) if xm > x else 0.0
-    return t1 - alpha * end_tension_n(x - xe, k2, k2q) - beta - c_dt * (x - x0)
+    return t1 - alpha * end_segment_tension_n(x - xe, k_eff, kq, c0) - beta - c_dt * (x - x0)
 
 
 @numba.njit(cache=True)
 def _solve_quadratic_root(qa: float, qb: float, qc: float) -> float:
-    """Non-negative-side root s of qa s^2 + qb s + qc = 0 with qa >= 0, qb > 0 (stable form)."""
+    """The larger root s of qa s^2 + qb s + qc = 0 with qa >= 0, qb > 0 (stable form)."""
     if qa <= 0.0:
         return -qc / qb
     disc = qb * qb - 4.0 * qa * qc
@@ -345,31 +367,29 @@ def _solve_quadratic_root(qa: float, qb: float, qc: float) -> float:
 
 
 @numba.njit(cache=True)
-def solve_sliding_node(x0: float, xm: float, xe: float, k1: float, k2: float, k2q: float,
+def solve_sliding_node(x0: float, xm: float, xe: float, k1: float, k_eff: float, kq: float, c0: float,
                        alpha: float, beta: float, c_dt: float) -> float:
-    """Backward-Euler node position for T_1 = alpha T_2 + beta + c (x - x0)/dt.
+    """Backward-Euler node position x for T_1(x) = alpha T_2(x) + beta + c_dt (x - x0).
 
-    The residual is strictly decreasing in x (c > 0), piecewise linear/quadratic
-    with kinks where either segment goes slack, so the root is found region by
-    region in closed form.
+    T_1 = k1 max(0, xm - x); T_2 = `end_segment_tension_n`(x - xe, k_eff, kq, c0).
+    The residual is strictly decreasing in x (c_dt > 0) with one kink where T_1
+    vanishes (x = xm) and one where T_2 starts (x = xt), so the root is found
+    region by region in closed form.
     """
-    lo = xe if xe < xm else xm
-    hi = xm if xe < xm else xe
-    if _node_residual(lo, x0, xm, xe, k1, k2, k2q, alpha, beta, c_dt) <= 0.0:
-        # root below both kinks: end segment slack (x < xe), motor segment taut (x < xm)
+    xt = xe + _solve_quadratic_root(kq, k_eff, -c0) if c0 > 0.0 else xe
+    lo = xt if xt < xm else xm
+    hi = xm if xt < xm else xt
+    if _node_residual(lo, x0, xm, xe, k1, k_eff, kq, c0, alpha, beta, c_dt) <= 0.0:
+        # below both kinks: T_2 = 0, T_1 taut
         return (k1 * xm - beta + c_dt * x0) / (k1 + c_dt)
-    if _node_residual(hi, x0, xm, xe, k1, k2, k2q, alpha, beta, c_dt) >= 0.0:
-        # root above both: motor segment slack, end segment taut; s = x - xe
-        qa = alpha * k2q
-        qb = alpha * k2 + c_dt
-        qc = beta + c_dt * (xe - x0)
-        return xe + _solve_quadratic_root(qa, qb, qc)
-    if xe < xm:
-        # both taut: k1 (xm - xe - s) - alpha (k2 s + k2q s^2) - beta - c_dt (xe + s - x0) = 0
-        qa = alpha * k2q
-        qb = k1 + alpha * k2 + c_dt
-        qc = -(k1 * (xm - xe) - beta - c_dt * (xe - x0))
-        return xe + _solve_quadratic_root(qa, qb, qc)
+    if _node_residual(hi, x0, xm, xe, k1, k_eff, kq, c0, alpha, beta, c_dt) >= 0.0:
+        # above both: T_1 = 0; -alpha (kq s^2 + k_eff s - c0) - beta - c_dt (xe + s - x0) = 0
+        return xe + _solve_quadratic_root(alpha * kq, alpha * k_eff + c_dt, beta - alpha * c0 + c_dt * (xe - x0))
+    if xt < xm:
+        # both carry: k1 (xm - xe - s) - alpha (kq s^2 + k_eff s - c0) - beta - c_dt (xe + s - x0) = 0
+        return xe + _solve_quadratic_root(
+            alpha * kq, k1 + alpha * k_eff + c_dt, -(k1 * (xm - xe) + alpha * c0 - beta - c_dt * (xe - x0))
+        )
     # both slack between the kinks
     return x0 - beta / c_dt
 
@@ -401,9 +421,10 @@ def plant_substep(p: np.ndarray, x: np.ndarray, mode: int, command: float, tau_h
     ee = int(p[PL_EE])
 
     joint = ee == EE_PENDULUM or ee == EE_SUIT
-    xe = x[X_XE]  # kept up to date for every end effector
-    t1 = k1 * (x[X_XM] - x[X_XN]) if x[X_XM] > x[X_XN] else 0.0
-    t2 = end_tension_n(x[X_XN] - xe, k2, k2q)
+    x_e_old = x[X_XE]  # kept up to date for every end effector
+    xe = x_e_old
+    t1 = x[X_T1]
+    t2 = x[X_T2]
 
     # ---- amplifier
     vm = x[X_VM]
@@ -464,9 +485,14 @@ def plant_substep(p: np.ndarray, x: np.ndarray, mode: int, command: float, tau_h
         xe, x[X_ARM], x[X_SIN_TH] = _joint_cable(p, x[X_TH])
         x[X_XE] = xe
 
-    # ---- capstan node (massless, backward Euler)
+    # ---- capstan node (massless, backward Euler); the end segment's damper c_2
+    # (suit and tissue) enters the balance through the stretch rate (s - s_old)/dt
     x_old = x[X_XN]
     xm = x[X_XM]
+    c2_dt = p[PL_C2] / dt if tethered else 0.0
+    s_old = x_old - x_e_old
+    k_eff = k2 + c2_dt
+    c0 = c2_dt * s_old if s_old > 0.0 else 0.0
     e_cap = p[PL_E_CAPSTAN]
     f_c = p[PL_F_C]
     c_dt = p[PL_C_VISC] / dt
@@ -474,27 +500,27 @@ def plant_substep(p: np.ndarray, x: np.ndarray, mode: int, command: float, tau_h
     if x[X_STUCK] == 0.0:
         d = x[X_SLIDE_DIR]
         if d > 0.0:
-            x_new = solve_sliding_node(x_old, xm, xe, k1, k2, k2q, e_cap, f_c, c_dt)
+            x_new = solve_sliding_node(x_old, xm, xe, k1, k_eff, k2q, c0, e_cap, f_c, c_dt)
         else:
-            x_new = solve_sliding_node(x_old, xm, xe, k1, k2, k2q, 1.0 / e_cap, -f_c / e_cap, c_dt / e_cap)
+            x_new = solve_sliding_node(x_old, xm, xe, k1, k_eff, k2q, c0, 1.0 / e_cap, -f_c / e_cap, c_dt / e_cap)
         if (x_new - x_old) * d <= 0.0:
             x_new = x_old
             x[X_STUCK] = 1.0
             x[X_FS] = p[PL_FS_MIN] + (p[PL_FS_MAX] - p[PL_FS_MIN]) * u_stick
     if x[X_STUCK] != 0.0:
         t1s = k1 * (xm - x_old) if xm > x_old else 0.0
-        t2s = end_tension_n(x_old - xe, k2, k2q)
+        t2s = end_segment_tension_n(x_old - xe, k_eff, k2q, c0)
         e_s = p[PL_E_STATIC]
         f_s = x[X_FS]
         if t1s > e_s * t2s + f_s:
-            x_new = solve_sliding_node(x_old, xm, xe, k1, k2, k2q, e_cap, f_c, c_dt)
+            x_new = solve_sliding_node(x_old, xm, xe, k1, k_eff, k2q, c0, e_cap, f_c, c_dt)
             if x_new > x_old:
                 x[X_STUCK] = 0.0
                 x[X_SLIDE_DIR] = 1.0
             else:
                 x_new = x_old
         elif t2s > e_s * t1s + f_s:
-            x_new = solve_sliding_node(x_old, xm, xe, k1, k2, k2q, 1.0 / e_cap, -f_c / e_cap, c_dt / e_cap)
+            x_new = solve_sliding_node(x_old, xm, xe, k1, k_eff, k2q, c0, 1.0 / e_cap, -f_c / e_cap, c_dt / e_cap)
             if x_new < x_old:
                 x[X_STUCK] = 0.0
                 x[X_SLIDE_DIR] = -1.0
@@ -502,7 +528,7 @@ def plant_substep(p: np.ndarray, x: np.ndarray, mode: int, command: float, tau_h
                 x_new = x_old
     x[X_XN] = x_new
     x[X_T1] = k1 * (xm - x_new) if xm > x_new else 0.0
-    x[X_T2] = end_tension_n(x_new - xe, k2, k2q)
+    x[X_T2] = end_segment_tension_n(x_new - xe, k_eff, k2q, c0)
 
 
 def initial_plant_state(p: np.ndarray, tension_n: float = 5.0, angle_rad: float = 0.0) -> np.ndarray:

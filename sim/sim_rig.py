@@ -347,5 +347,7 @@ class SimRig(Rig):
             assert self._plant_x is not None
             was_tethered = self._plant_p[plant.PL_TETHERED] != 0.0
             self._plant_p[plant.PL_TETHERED] = 1.0 if tethered else 0.0
+            if not tethered:
+                self._plant_x[plant.X_T2] = 0.0
             if tethered and not was_tethered:
                 plant.retether(self._plant_p, self._plant_x, config.pretension_n)
