@@ -23,6 +23,12 @@ _FALLBACK = ("#9467bd", "#8c564b", "#e377c2", "#17becf", "#bcbd22")
 PerLevel = Mapping[str, Mapping[float | None, Mapping[str, Stat]]]
 
 
+def ordered(conditions) -> list[str]:  # type: ignore[no-untyped-def]
+    """Conditions in the study's order (unpowered, DF, DFF, IF), others after them by name."""
+    rank = {c: i for i, c in enumerate(CONDITION_COLOURS)}
+    return sorted(conditions, key=lambda c: (rank.get(c, len(rank)), c))
+
+
 def colour(condition: str) -> str:
     if condition in CONDITION_COLOURS:
         return CONDITION_COLOURS[condition]
@@ -58,7 +64,8 @@ def bode_figure(data: PerLevel, gain_metric: str, phase_metric: str, title: str,
     a dashed line at each condition's bandwidth when given."""
     fig = Figure(figsize=(6.4, 5.2), layout="constrained")
     ax_g, ax_p = fig.subplots(2, 1, sharex=True)
-    for cond, per_level in data.items():
+    for cond in ordered(data):
+        per_level = data[cond]
         _line_with_band(ax_g, *_series(per_level, gain_metric), cond)
         _line_with_band(ax_p, *_series(per_level, phase_metric), cond)
         bw = (bandwidth_hz or {}).get(cond)
@@ -81,7 +88,7 @@ def condition_bars_figure(stats: Mapping[str, Mapping[str, Stat]], metrics: Sequ
     """Bars of mean +- SD per condition, one panel per (metric, axis label); n printed on each bar."""
     fig = Figure(figsize=(2.6 * max(1, len(metrics)) + 0.6, 3.4), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, max(1, len(metrics))))
-    conds = list(stats)
+    conds = ordered(stats)
     for ax, (metric, label) in zip(axes, metrics, strict=False):
         for i, cond in enumerate(conds):
             s = stats[cond].get(metric)
@@ -105,7 +112,8 @@ def frequency_figure(data: PerLevel, panels: Sequence[tuple[Sequence[str], str]]
     axes = np.atleast_1d(fig.subplots(len(panels), 1, sharex=True))
     markers = ("o", "s", "^", "v")
     for ax, (names, label) in zip(axes, panels, strict=True):
-        for cond, per_level in data.items():
+        for cond in ordered(data):
+            per_level = data[cond]
             for j, name in enumerate(names):
                 x, y, e = _series(per_level, name)
                 _line_with_band(ax, x, y, e, cond if j == 0 else "_" + cond, markers[j % len(markers)])
@@ -124,7 +132,7 @@ def frequency_figure(data: PerLevel, panels: Sequence[tuple[Sequence[str], str]]
 def step_response_figure(bands: Mapping[str, Mapping[float, StepBand]], title: str = "Step responses") -> Figure:
     """Measured force (N) against time from the step onset (s), mean +- SD over repetitions,
     one panel per condition, one curve per amplitude (darker = larger)."""
-    conds = list(bands)
+    conds = ordered(bands)
     fig = Figure(figsize=(3.6 * max(1, len(conds)) + 0.4, 3.6), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, max(1, len(conds)), sharey=True))
     for ax, cond in zip(axes, conds, strict=False):

@@ -305,9 +305,10 @@ def sparc(speed: np.ndarray, rate_hz: float, padlevel: int = 4, cutoff_hz: float
     if v.size < 2 or not np.any(v):
         return float("nan")
     n_fft = int(2 ** (np.ceil(np.log2(v.size)) + padlevel))
-    f = np.arange(n_fft) * (rate_hz / n_fft)
-    mag = np.abs(np.fft.fft(v, n_fft))
+    # a real signal's spectrum is symmetric: the one-sided FFT holds the same magnitudes (and the same maximum)
+    mag = np.abs(np.fft.rfft(v, n_fft))
     mag = mag / np.max(mag)
+    f = np.arange(mag.size) * (rate_hz / n_fft)
     sel = f <= cutoff_hz
     f, mag = f[sel], mag[sel]
     above = np.flatnonzero(mag >= amplitude_threshold)

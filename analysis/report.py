@@ -9,7 +9,8 @@ from pathlib import Path
 from matplotlib.figure import Figure
 
 from analysis import figures
-from analysis.study import StudyResults, Table, by_condition, write_tables
+from analysis.session_report import SessionResult
+from analysis.study import StudyResults, Table, by_condition, study_tables, write_tables
 
 
 def figure_svg(fig: Figure) -> str:
@@ -68,6 +69,11 @@ def study_figures(study: StudyResults) -> list[tuple[str, Figure]]:
         out.append(("Bench steps: measured force from the step onset, mean +- SD over repetitions per amplitude (dotted: target)",
                     figures.step_response_figure(study.step_bands)))
     return out  # fmt: skip
+
+
+def session_figures(result: SessionResult) -> list[tuple[str, Figure]]:
+    """The same figures for one session (the operator dashboard's view of the session at hand)."""
+    return study_figures(study_tables([result]))
 
 
 _CSS = """

@@ -9,12 +9,19 @@ and the one used here.
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from scipy import signal
 
 ANALYSIS_RATE_HZ = 200.0
 CUTOFF_HZ = 10.0
 FILTER_ORDER = 2
+
+
+@functools.lru_cache(maxsize=32)
+def _butter_sos(order: int, cutoff_hz: float, rate_hz: float) -> np.ndarray:
+    return signal.butter(order, cutoff_hz, btype="low", fs=rate_hz, output="sos")
 
 
 def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = CUTOFF_HZ, order: int = FILTER_ORDER) -> np.ndarray:
@@ -24,17 +31,18 @@ def lowpass(x: np.ndarray, rate_hz: float, cutoff_hz: float = CUTOFF_HZ, order: 
     sections (`scipy.signal.sosfiltfilt`), units of `x` unchanged. Signals too
     shorter than the edge padding (three cut-off periods) are padded as far as they allow; a
     signal of fewer than 2 samples is returned as it is. NaNs are not allowed.
+    A 2-D `x` is filtered along its last axis (one row per signal).
     """
     x = np.asarray(x, dtype=np.float64)
-    if x.size < 2:
+    if x.shape[-1] < 2:
         return x.copy()
     if cutoff_hz >= rate_hz / 2:  # nothing to remove below Nyquist
         return x.copy()
-    sos = signal.butter(order, cutoff_hz, btype="low", fs=rate_hz, output="sos")
+    sos = _butter_sos(order, cutoff_hz, rate_hz)
     # Pad (odd extension) over three cut-off periods, not scipy's few samples: the ends then
     # carry no start-up transient at 1 kHz either.
     pad = int(3 * rate_hz / cutoff_hz)
-    return signal.sosfiltfilt(sos, x, padlen=min(pad, x.size - 1))
+    return signal.sosfiltfilt(sos, x, axis=-1, padlen=min(pad, x.shape[-1] - 1))
 
 
 def uniform_time_s(t_s: np.ndarray, rate_hz: float = ANALYSIS_RATE_HZ) -> np.ndarray:
@@ -75,16 +83,18 @@ def condition(
     grid_t_s = uniform_time_s(t_s, rate_hz)
     if t_s.size < 2:
         return grid_t_s, {k: np.asarray(v, dtype=np.float64)[: grid_t_s.size].copy() for k, v in columns.items()}
-    fine_rate_hz = max(rate_hz, native_rate_hz(t_s))
+    native_hz = native_rate_hz(t_s)
+    fine_rate_hz = rate_hz if native_hz < rate_hz * 1.01 else native_hz  # within 1 %: already at the analysis rate
     fine_t_s = uniform_time_s(t_s, fine_rate_hz)
-    out: dict[str, np.ndarray] = {}
-    for name, values in columns.items():
-        v = np.asarray(values, dtype=np.float64)
-        fine = np.interp(fine_t_s, t_s, v)
-        if cutoff_hz is not None:
-            fine = lowpass(fine, fine_rate_hz, cutoff_hz)
-        out[name] = fine if fine_rate_hz == rate_hz else np.interp(grid_t_s, fine_t_s, fine)
-    return grid_t_s, out
+    names = list(columns)
+    if not names:
+        return grid_t_s, {}
+    fine = np.vstack([np.interp(fine_t_s, t_s, np.asarray(columns[k], dtype=np.float64)) for k in names])
+    if cutoff_hz is not None:
+        fine = lowpass(fine, fine_rate_hz, cutoff_hz)
+    if fine_rate_hz != rate_hz:
+        fine = np.vstack([np.interp(grid_t_s, fine_t_s, row) for row in fine])
+    return grid_t_s, {k: fine[i] for i, k in enumerate(names)}
 
 
 def derivative(x: np.ndarray, rate_hz: float) -> np.ndarray:

@@ -36,3 +36,14 @@ def test_each_figure_renders_with_one_series_per_condition() -> None:
 def test_conditions_keep_their_colour() -> None:
     assert figures.colour("DF") != figures.colour("IF")
     assert figures.colour("something") == figures.colour("something")
+
+
+def test_session_figures_for_the_dashboard(suit_archive) -> None:  # type: ignore[no-untyped-def]
+    from analysis.report import session_figures
+    from analysis.session_report import analyse_file
+
+    figs = session_figures(analyse_file(suit_archive))
+    captions = " ".join(c for c, _ in figs)
+    assert "Angle" in " ".join(f.axes[0].get_title() for _, f in figs)
+    assert "RMSE and SPARC" in captions and all(isinstance(f, Figure) for _, f in figs)
+    assert figures.ordered(["IF", "DF", "unpowered", "X"]) == ["unpowered", "DF", "IF", "X"]
