@@ -63,9 +63,12 @@ behaviour; Gawthrop et al. 2011 for intermittent re-planning):
 4. Passive joint (always on):  tau_pass = -passive_damping omega
    + k_lim (theta_lo - theta) if theta < theta_lo, - k_lim (theta - theta_hi)
    if theta > theta_hi (with damping b_lim inside the limit zone).
-   Relaxed mode (calibration sweep, the rig moves the arm): tau_vol is replaced
-   by relaxed_help * G_hat sin(theta) (people do not relax completely); plan and
-   correction restart from the arm's state when voluntary control resumes.
+   Modes (p_params[P_RELAXED], set by the kernel): MODE_TRACKING follows the
+   screen; MODE_RELAXED (calibration sweep, the rig moves the arm) replaces
+   tau_vol by relaxed_help * G_hat sin(theta) (people do not relax completely),
+   and plan and correction restart from the arm's state when voluntary control
+   resumes; MODE_RESTING (no target, e.g. rest between conditions) plans to
+   the hanging arm (0 rad) instead of the reference and holds it there.
 
 Returned: tau_vol + tau_pass, N m, positive = elevating.
 
@@ -122,6 +125,11 @@ from numba import njit
 
 NOISE_PER_CALL = 3
 
+# Values of p_params[P_RELAXED]
+MODE_TRACKING = 0.0  # follow the screen
+MODE_RELAXED = 1.0  # limp arm: the rig moves it (calibration sweep)
+MODE_RESTING = 2.0  # no target: lower the arm to hanging under own control and hold it there
+
 # ---- p_params layout -------------------------------------------------------
 P_DELAY_S = 0
 P_DELAY_CANCEL = 1
@@ -141,7 +149,7 @@ P_NOISE_CONST_NM = 14
 P_NOISE_TAU_S = 15
 P_EXPECTED_SUPPORT = 16  # set by the kernel from the configured assistance (0 unpowered)
 P_SUPPORT_LEARN_TAU_S = 17
-P_RELAXED = 18  # 1.0 = relaxed (calibration sweep), set by the kernel
+P_RELAXED = 18  # MODE_*: set by the kernel (set_relaxed / set_resting)
 P_RELAXED_HELP = 19
 P_PASSIVE_DAMPING = 20
 P_THETA_LO = 21
@@ -358,7 +366,14 @@ def set_expected_support(p_params: np.ndarray, support: float) -> None:
 
 def set_relaxed(p_params: np.ndarray, relaxed: bool) -> None:
     """Relaxed mode for the calibration sweep (the rig moves the arm)."""
-    p_params[P_RELAXED] = 1.0 if relaxed else 0.0
+    p_params[P_RELAXED] = MODE_RELAXED if relaxed else MODE_TRACKING
+
+
+def set_resting(p_params: np.ndarray, resting: bool) -> None:
+    """Resting (no target on the screen, e.g. between conditions): the person lowers
+    the arm to hanging with the same re-planned movements and holds it there, instead
+    of dropping it limp."""
+    p_params[P_RELAXED] = MODE_RESTING if resting else MODE_TRACKING
 
 
 def new_participant_state() -> np.ndarray:
@@ -441,11 +456,15 @@ def _set_quintic(st: np.ndarray, t0: float, big_t: float, x0: float, v0: float, 
 
 @njit(cache=True)
 def _replan(p: np.ndarray, st: np.ndarray, t_s: float, ref_t_s: np.ndarray, ref_angle_rad: np.ndarray,
-            u_interval: float, z_aim: float) -> None:
+            u_interval: float, z_aim: float, resting: bool) -> None:
     x0, v0, a0 = _plan_eval(st, t_s)
     # A target can only be aimed at as far ahead as it is shown.
     horizon = min(p[P_HORIZON_S], max(p[P_MIN_HORIZON_S], p[P_PREVIEW_S]))
-    if ref_t_s.shape[0] == 0:
+    if resting:
+        xf = 0.0  # hanging
+        vf = 0.0
+        af = 0.0
+    elif ref_t_s.shape[0] == 0:
         xf = x0
         vf = 0.0
         af = 0.0
@@ -501,7 +520,8 @@ def participant_torque_nm(p_params: np.ndarray, p_state: np.ndarray, t_s: float,
     """
     p = p_params
     st = p_state
-    relaxed = p[P_RELAXED] > 0.5
+    relaxed = p[P_RELAXED] == MODE_RELAXED
+    resting = p[P_RELAXED] == MODE_RESTING
     if st[S_STARTED] == 0.0:
         st[S_STARTED] = 1.0
         st[S_T_LAST] = t_s
@@ -542,7 +562,7 @@ def participant_torque_nm(p_params: np.ndarray, p_state: np.ndarray, t_s: float,
             _restart(p, st, t_s, angle_rad, angular_velocity_rad_s)
         if t_s >= st[S_NEXT_REPLAN]:
             u_interval = 0.5 * (1.0 + math.erf(noise[1] / math.sqrt(2.0)))
-            _replan(p, st, t_s, ref_t_s, ref_angle_rad, u_interval, noise[2])
+            _replan(p, st, t_s, ref_t_s, ref_angle_rad, u_interval, noise[2], resting)
         x_p, v_p, a_p = _plan_eval(st, t_s)
 
         # Delay line: the person sees their arm on the screen (or, without a screen trace,

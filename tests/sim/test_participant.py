@@ -323,3 +323,16 @@ def test_the_person_puts_the_screen_trace_not_the_arm_on_target():
                                   np.radians(bias_deg), np.radians(60.0))
     assert np.degrees(theta[6000:]).mean() == pytest.approx(60.0 - bias_deg, abs=1.0)
     assert np.isnan(P.new_participant_state()[P.S_DISPLAY_ANGLE])
+
+
+def test_resting_lowers_the_arm_under_control_instead_of_dropping_it():
+    rt, ra = _hold_reference(80.0, 10.0)
+    p = person(2)
+    P.set_resting(p, True)
+    t, th, _ = run(p, rt, ra, theta0=np.radians(80.0), duration_s=6.0)
+    deg = np.degrees(th)
+    assert deg.min() > -5.0  # no limp swing through the hanging position
+    assert np.abs(deg[t > 3.0]).max() < 3.0  # down and held
+    P.set_relaxed(p, True)
+    _, th_limp, _ = run(p, rt, ra, theta0=np.radians(80.0), duration_s=6.0)
+    assert np.degrees(th_limp).min() < -20.0  # a limp arm swings
