@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from analysis.archive import ArchiveError
-from analysis.session_report import SessionResult, analyse_file
+from analysis.session_report import SessionResult, TrialResult, analyse_file
 
 # The metrics of `exoconsole analyze` (stable names, unit in the name).
 METRIC_NAMES = (
@@ -89,6 +89,16 @@ def analyse_files(paths: Sequence[Path], workers: int | None = None) -> tuple[li
     return [o for o in outs if isinstance(o, SessionResult)], [o for o in outs if isinstance(o, str)]
 
 
+# Trials that ended early on a fault or an abort keep their metrics in the trial list but are not
+# summarised: a cut-short trial is not a repetition of the task. A trial cut by the end of a salvaged
+# archive is kept (it is what there is, and the archive says so).
+SUMMARISED_STATUSES = ("completed", "truncated")
+
+
+def _summarised(tr: TrialResult) -> bool:
+    return tr.condition is not None and bool(tr.metrics) and tr.status in SUMMARISED_STATUSES
+
+
 # --- pooled summary (analyze) ---------------------------------------------------------------------------------
 
 
@@ -98,7 +108,7 @@ def summarise_trials(results: Sequence[SessionResult]) -> dict[str, dict[str, St
     values: dict[str, dict[str, list[Any]]] = {}
     for res in results:
         for tr in res.trials:
-            if tr.condition is None or not tr.metrics:
+            if not _summarised(tr):
                 continue
             for name in TRIAL_METRICS:
                 if name in tr.metrics:
@@ -133,7 +143,7 @@ def grouped(results: Sequence[SessionResult], kinds: Sequence[str], metric_names
     per: dict[tuple[str, float | None], dict[str, list[list[Any]]]] = {}
     for si, res in enumerate(results):
         for tr in res.trials:
-            if tr.kind not in kinds or tr.condition is None or not tr.metrics:
+            if tr.kind not in kinds or not _summarised(tr):
                 continue
             level = None if by is None else _level(tr.metrics.get(by, tr.params.get(by)))
             cell = per.setdefault((tr.condition, level), {})
@@ -189,7 +199,7 @@ def step_bands(results: Sequence[SessionResult]) -> dict[str, dict[float, StepBa
     t_of: dict[str, dict[float, np.ndarray]] = {}
     for res in results:
         for tr in res.trials:
-            if tr.kind != "step" or "force_n" not in tr.trace or tr.condition is None:
+            if tr.kind != "step" or "force_n" not in tr.trace or not _summarised(tr):
                 continue
             amp = _level(tr.params.get("amplitude_n"))
             if amp is None:

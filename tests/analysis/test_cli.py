@@ -91,3 +91,16 @@ def test_study_report_across_participants(tmp_path: Path, capsys: pytest.Capture
 def test_study_of_an_empty_folder_is_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     code, _, err = run_cli(capsys, "study", str(tmp_path))
     assert code == 2 and "no session archives" in err
+
+
+def test_faulted_trials_are_listed_but_not_summarised(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from synthetic_sessions import SyntheticSession, step_trial
+
+    faulted = step_trial("DF", 90.0, 0.08, reach=0.5)
+    faulted.status = "faulted"
+    p = write_session(tmp_path / "s.mcap", SyntheticSession("bench-step", "bench", "B", [step_trial("DF", 90.0, 0.08), faulted]))
+    code, out, _ = run_cli(capsys, "analyze", str(p), "--json")
+    d = json.loads(out)
+    assert [t["status"] for t in d["trials"]] == ["completed", "faulted"]
+    assert d["trials"][1]["metrics"]["rise_status"] == "did not reach 90 %"
+    assert d["summary"]["DF"]["rise_time_s"]["n"] == 1 and d["summary"]["DF"]["rise_time_s"]["n_missing"] == 0
