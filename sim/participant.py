@@ -41,7 +41,7 @@ behaviour; Gawthrop et al. 2011 for intermittent re-planning):
    regression: the person sets it for a phase margin phase_margin_deg of
        L(jw) = k_i (1 + lead_s jw) / (jw) exp(-jw delay_s) H(jw),
        H = w_n^2 / (w_n^2 - w^2 + 2j zeta w_n w)   (the arm on its impedance),
-   which puts the crossover at 1.1-4.1 rad/s over the drawn persons
+   which puts the crossover at 1.2-4.3 rad/s over the drawn persons
    (McRuer & Jex 1967: 2-5 rad/s); see `compensatory_gain_rad_s`.  The pursuit
    lag (1 - delay_cancel) delay_s is not seen as an error: it stays in the RMSE.
 
@@ -100,6 +100,17 @@ Parameters (per person, drawn uniformly from these ranges by `draw_person`;
 | theta_lo_deg / theta_hi_deg | -30 / 170 | deg | anatomical limits in elevation; none for the hand |
 | k_lim / b_lim | 60 / 2 | N m/rad, N m s/rad | limit stiffness / damping, estimate |
 | correction_max_deg | 30 | deg | bound of the compensatory integrator, estimate |
+
+Behaviour on a simple arm (J = 0.35 kg m^2, G = 9 N m, integrated at 1 kHz in
+tests/sim/test_participant.py; 10 persons): minimum-jerk moves 0 -> target -> 0
+at 84 deg/s peak, angle RMSE with the 2 s preview 1.6-5.1 deg (means 2.3 / 3.1
+/ 3.4 deg for 30 / 60 / 90 deg), without preview 7-13 deg; sines 50 + 40
+sin(2 pi f t) deg with preview, RMSE / amplitude ratio / phase (means of 6):
+0.05 Hz 1.1 deg / 1.00 / -1 deg, 0.25 Hz 3.8 / 1.02 / -7, 0.5 Hz 9.1 / 1.03 / -18,
+0.75 Hz 13.7 / 0.91 / -28, 1.0 Hz 13.3 / 0.77 / -26 (at 1 Hz the plan horizon is
+about half a period and the quintic path cuts the peaks: the loss shows as gain).
+Holding still: sway 0.6-1.1 deg SD.  These are true joint angles; the rig's
+IMU adds its own error (`sim.sensors`).
 
 Noise: every call takes `noise`, a row of at least `NOISE_PER_CALL` fresh
 standard-normal draws (pre-drawn by the caller from its numpy Generator):
