@@ -124,7 +124,9 @@ mean "no target": the person holds the current plan.  `angle_rad` and
 `angular_velocity_rad_s` are the true joint state (muscle mechanics, gravity
 feed-forward); the screen's trace enters through p_state[S_DISPLAY_ANGLE].  Call at a
 steady rate (the plant/control rate, 1 kHz in the sim); the delay line holds
-`BUFFER_LEN` calls, which is enough for delay_s at up to 3 kHz.
+`BUFFER_LEN` calls, which is enough for delay_s at up to 3 kHz.  After a pause
+of more than MAX_CALL_GAP_S between calls the person starts afresh from where
+the arm is (their learned reliance on the support is kept).
 """
 from __future__ import annotations
 
@@ -135,6 +137,7 @@ import numpy as np
 from numba import njit
 
 NOISE_PER_CALL = 3
+MAX_CALL_GAP_S = 0.05  # a longer pause between calls restarts the plan from the arm's state
 
 # Values of p_params[P_RELAXED]
 MODE_TRACKING = 0.0  # follow the screen
@@ -545,6 +548,9 @@ def participant_torque_nm(p_params: np.ndarray, p_state: np.ndarray, t_s: float,
     if dt < 0.0:
         dt = 0.0
     st[S_T_LAST] = t_s
+    gap = dt > MAX_CALL_GAP_S  # not called for a while (the kernel left the person out)
+    if gap:
+        dt = 0.0
 
     # The call rate is steady: recompute the filter poles only when it changes (k * dt
     # clocks differ in the last bits from call to call, hence the tolerance).
@@ -568,7 +574,7 @@ def participant_torque_nm(p_params: np.ndarray, p_state: np.ndarray, t_s: float,
         st[S_WAS_RELAXED] = 1.0
         tau_vol = p[P_RELAXED_HELP] * g_sin
     else:
-        if st[S_WAS_RELAXED] != 0.0:
+        if st[S_WAS_RELAXED] != 0.0 or gap:
             st[S_WAS_RELAXED] = 0.0
             _restart(p, st, t_s, angle_rad, angular_velocity_rad_s)
         if t_s >= st[S_NEXT_REPLAN]:

@@ -336,3 +336,17 @@ def test_resting_lowers_the_arm_under_control_instead_of_dropping_it():
     P.set_relaxed(p, True)
     _, th_limp, _ = run(p, rt, ra, theta0=np.radians(80.0), duration_s=6.0)
     assert np.degrees(th_limp).min() < -20.0  # a limp arm swings
+
+
+def test_a_pause_between_calls_restarts_from_the_arm_without_a_jerk():
+    rt, ra = _hold_reference(50.0, 100.0)
+    p = person(3)
+    st = P.new_participant_state()
+    noise = np.random.default_rng(2).standard_normal((20000, P.NOISE_PER_CALL))
+    _run_arm(p, st, rt, ra, noise, 3000, ARM_INERTIA_KG_M2, ARM_GRAVITY_NM, 0.0, np.radians(50.0))
+    # 30 s later the arm is found at 20 deg (someone else moved it): no stored correction fires
+    zero = np.zeros(P.NOISE_PER_CALL)
+    tau = P.participant_torque_nm(p, st, 33.0, rt, ra, np.radians(20.0), 0.0, zero)
+    hold_20 = p[P.P_GRAVITY_HAT_NM] * np.sin(np.radians(20.0))
+    assert abs(tau - hold_20) < 1.0
+    assert st[P.S_CORR] == 0.0
