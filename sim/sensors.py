@@ -24,7 +24,11 @@ split, so it is modelled (estimate) as a slowly varying bias b (Ornstein-
 Uhlenbeck: orientation-filter drift plus the cuff sliding on soft tissue),
 a per-run scale error (soft-tissue artefact grows with elevation), and small
 white noise:  sqrt(sigma_b^2 + (scale_sd * ~55 deg)^2 + sigma_w^2)
-= sqrt(4.0^2 + 2.8^2 + 0.3^2) ~ 4.9 deg RMS over a 10-90 deg task.
+= sqrt(4.0^2 + 2.8^2 + 0.3^2) ~ 4.9 deg RMS over a 10-90 deg task (measured
+over 100 simulated 60 s sessions: 4.9 deg; per session 2.9-6.6 deg, 10th-90th
+percentile; tests/sim/test_sensors.py).
+Noise row: noise[0] bias step, noise[1] angle white noise, noise[2] rate white
+noise, used only at sample instants.
 
 | parameter | value | unit | source |
 | --- | --- | --- | --- |
@@ -50,6 +54,9 @@ Load cell (445 N = 100 lbf range, in series at the end effector)
 | noise_sd_n (sigma_f) | 0.2 | N | estimate |
 | bandwidth_hz (f_c) | 500 | Hz | estimate (load-cell amplifier) |
 | offset_sd_n (per run, residual after taring) | 0.3 | N | estimate |
+
+Noise row: noise[0] white noise.  A 24-bit amplifier/ADC (q = 53 uN) is
+`pack_load_cell(adc_bits=24)`; either way the 0.2 N noise dominates the step.
 
 Motor encoder (cable speed)
 ---------------------------
