@@ -9,6 +9,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hs
 from numba import njit
 
 from sim import participant as P
@@ -350,3 +352,17 @@ def test_a_pause_between_calls_restarts_from_the_arm_without_a_jerk():
     hold_20 = p[P.P_GRAVITY_HAT_NM] * np.sin(np.radians(20.0))
     assert abs(tau - hold_20) < 1.0
     assert st[P.S_CORR] == 0.0
+
+_finite = hs.floats(-3.0, 3.0, allow_nan=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(x0=_finite, v0=_finite, a0=_finite, xf=_finite, vf=_finite, af=_finite, big_t=hs.floats(0.1, 1.0))
+def test_minimum_jerk_plan_meets_its_boundary_conditions(x0, v0, a0, xf, vf, af, big_t):
+    st = P.new_participant_state()
+    P._set_quintic(st, 10.0, big_t, x0, v0, a0, xf, vf, af)
+    start = P._plan_eval(st, 10.0)
+    # just before the end (at the end the plan holds its final position with zero rates)
+    end = P._plan_eval(st, 10.0 + big_t * (1 - 1e-9))
+    assert np.allclose(start, (x0, v0, a0), atol=1e-9)
+    assert np.allclose(end, (xf, vf, af), atol=1e-5 * (1 + abs(xf) + abs(vf) + abs(af)) / big_t**2)
