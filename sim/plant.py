@@ -57,7 +57,9 @@ End effectors
 
 Integration: sub-steps of dt = 100 us; motor and end-effector masses semi-implicit
 (symplectic) Euler with exact Coulomb sticking; node backward Euler; current
-exact. The slow motor-mass/cable mode (7-12 Hz) is the only explicit one.
+exact. The slow motor-mass/cable mode (7-12 Hz) is the only explicit one. The
+joint's cable geometry is exact once per control period and advanced by
+dx_e = l dtheta in between.
 
 Parameters (index constants PL_*; values are `plant_params` defaults)
 ---------------------------------------------------------------------
@@ -406,8 +408,14 @@ def _coulomb_velocity(v: float, impulse_free: float, impulse_friction_max: float
 
 
 @numba.njit(cache=True)
-def plant_substep(p: np.ndarray, x: np.ndarray, mode: int, command: float, tau_h: float, u_stick: float) -> None:
-    """Advance the plant state x by one sub-step dt (module docstring)."""
+def plant_substep(p: np.ndarray, x: np.ndarray, mode: int, command: float, tau_h: float, u_stick: float,
+                  exact_geometry: bool = True) -> None:
+    """Advance the plant state x by one sub-step dt (module docstring).
+
+    exact_geometry False: the joint's cable end moves by l(theta) dtheta with the
+    moment arm of the last exact step (the kernel recomputes it once per control
+    period; within 1 ms the error is O(dtheta^2), micrometres).
+    """
     dt = p[PL_DT]
     m = p[PL_MASS_KG]
     k_f = p[PL_K_F_N_A]
@@ -478,11 +486,14 @@ def plant_substep(p: np.ndarray, x: np.ndarray, mode: int, command: float, tau_h
         x[X_XE] = xe_new
     elif joint:
         th = x[X_TH]
-        torque = t2 * x[X_ARM] + tau_h - p[PL_TAU_G] * x[X_SIN_TH] - p[PL_B_J] * x[X_OM]
+        torque = t2 * x[X_ARM] + tau_h - p[PL_TAU_G] * math.sin(th) - p[PL_B_J] * x[X_OM]
         om, _ = _coulomb_velocity(x[X_OM], dt / p[PL_J] * torque, dt / p[PL_J] * p[PL_TAU_C])
         x[X_OM] = om
         x[X_TH] = th + om * dt
-        xe, x[X_ARM], x[X_SIN_TH] = _joint_cable(p, x[X_TH])
+        if exact_geometry:
+            xe, x[X_ARM], x[X_SIN_TH] = _joint_cable(p, x[X_TH])
+        else:
+            xe = x_e_old + x[X_ARM] * om * dt  # dx_e = l dtheta; exact again at the end of the tick
         x[X_XE] = xe
 
     # ---- capstan node (massless, backward Euler); the end segment's damper c_2
@@ -693,8 +704,8 @@ def run_chunk(
         applied_mode = int(plant_x[X_MODE])
         applied_cmd = plant_x[X_CMD]
         u_stick = noise[k, NZ_STICK]
-        for _ in range(n_sub):
-            plant_substep(plant_p, plant_x, applied_mode, applied_cmd, tau_h, u_stick)
+        for j in range(n_sub):
+            plant_substep(plant_p, plant_x, applied_mode, applied_cmd, tau_h, u_stick, j == n_sub - 1)
         plant_x[X_MODE] = mode
         plant_x[X_CMD] = command
         clock[K_TICK] = tick + 1

@@ -117,6 +117,7 @@ class SimRig(Rig):
         self._wall_t0 = 0.0
         self._queues: dict[str, _Queue] = {k: _Queue(np.zeros(0, np.int64), np.zeros(0)) for k in _SETPOINT_KINDS}
         self._display_s_rad = (np.zeros(0), np.zeros(0))
+        self._no_setpoints = (np.zeros(0), np.zeros(0, dtype=np.bool_))
         self._noise_first_block = -1
         self._noise_last_block = -1
         self._noise_rows = np.zeros((0, plant.NZ_N))
@@ -237,7 +238,10 @@ class SimRig(Rig):
         with self._lock:
             estop_tick = 0 if self._estop_requested else -1
             self._estop_requested = False
-        setpoint, starved = self._setpoints_at(_CONTROLLER_SETPOINT[cfg.controller], tick0, n_ticks)
+        kind = _CONTROLLER_SETPOINT[cfg.controller]
+        if cfg.reference_source == "ga_model" and cfg.controller in ("DF", "DFF", "IF"):
+            kind = None  # the G/A model gives the reference; force setpoints are not played
+        setpoint, starved = self._setpoints_at(kind, tick0, n_ticks)
         if self._prune(tick0 * 1000):
             self._update_display()
         ref_t_s, ref_angle_rad = self._display_s_rad
@@ -264,7 +268,9 @@ class SimRig(Rig):
         unit (NaN before the first stamp); starved = past the last stamp."""
         q = self._queues[kind] if kind is not None else None
         if q is None or q.t_us.size == 0:
-            return np.full(n_ticks, np.nan), np.zeros(n_ticks, dtype=np.bool_)
+            if self._no_setpoints[0].size != n_ticks:
+                self._no_setpoints = (np.full(n_ticks, np.nan), np.zeros(n_ticks, dtype=np.bool_))
+            return self._no_setpoints
         t_us = np.arange(tick0 * 1000, (tick0 + n_ticks) * 1000, 1000, dtype=np.int64)
         idx = np.searchsorted(q.t_us, t_us, side="right") - 1
         if idx[0] >= 0:
