@@ -63,7 +63,7 @@ behaviour; Gawthrop et al. 2011 for intermittent re-planning):
 4. Passive joint (always on):  tau_pass = -passive_damping omega
    + k_lim (theta_lo - theta) if theta < theta_lo, - k_lim (theta - theta_hi)
    if theta > theta_hi (with damping b_lim inside the limit zone).
-   Modes (p_params[P_RELAXED], set by the kernel): MODE_TRACKING follows the
+   Modes (p_params[P_MODE], set by the kernel): MODE_TRACKING follows the
    screen; MODE_RELAXED (calibration sweep, the rig moves the arm) replaces
    tau_vol by relaxed_help * G_hat sin(theta) (people do not relax completely),
    and plan and correction restart from the arm's state when voluntary control
@@ -131,7 +131,7 @@ the arm is (their learned reliance on the support is kept).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -139,7 +139,7 @@ from numba import njit
 NOISE_PER_CALL = 3
 MAX_CALL_GAP_S = 0.05  # a longer pause between calls restarts the plan from the arm's state
 
-# Values of p_params[P_RELAXED]
+# Values of p_params[P_MODE]
 MODE_TRACKING = 0.0  # follow the screen
 MODE_RELAXED = 1.0  # limp arm: the rig moves it (calibration sweep)
 MODE_RESTING = 2.0  # no target: lower the arm to hanging under own control and hold it there
@@ -163,7 +163,7 @@ P_NOISE_CONST_NM = 14
 P_NOISE_TAU_S = 15
 P_EXPECTED_SUPPORT = 16  # set by the kernel from the configured assistance (0 unpowered)
 P_SUPPORT_LEARN_TAU_S = 17
-P_RELAXED = 18  # MODE_*: set by the kernel (set_relaxed / set_resting)
+P_MODE = 18  # MODE_*: set by the kernel (set_relaxed / set_resting)
 P_RELAXED_HELP = 19
 P_PASSIVE_DAMPING = 20
 P_THETA_LO = 21
@@ -324,7 +324,7 @@ def pack_participant(
     p[P_NOISE_TAU_S] = person.noise_tau_s
     p[P_EXPECTED_SUPPORT] = expected_support
     p[P_SUPPORT_LEARN_TAU_S] = person.support_learn_tau_s
-    p[P_RELAXED] = 0.0
+    p[P_MODE] = 0.0
     p[P_RELAXED_HELP] = person.relaxed_help
     p[P_PASSIVE_DAMPING] = person.passive_damping_nms
     p[P_THETA_LO] = math.radians(person.theta_lo_deg)
@@ -380,14 +380,14 @@ def set_expected_support(p_params: np.ndarray, support: float) -> None:
 
 def set_relaxed(p_params: np.ndarray, relaxed: bool) -> None:
     """Relaxed mode for the calibration sweep (the rig moves the arm)."""
-    p_params[P_RELAXED] = MODE_RELAXED if relaxed else MODE_TRACKING
+    p_params[P_MODE] = MODE_RELAXED if relaxed else MODE_TRACKING
 
 
 def set_resting(p_params: np.ndarray, resting: bool) -> None:
     """Resting (no target on the screen, e.g. between conditions): the person lowers
     the arm to hanging with the same re-planned movements and holds it there, instead
     of dropping it limp."""
-    p_params[P_RELAXED] = MODE_RESTING if resting else MODE_TRACKING
+    p_params[P_MODE] = MODE_RESTING if resting else MODE_TRACKING
 
 
 def new_participant_state() -> np.ndarray:
@@ -534,8 +534,8 @@ def participant_torque_nm(p_params: np.ndarray, p_state: np.ndarray, t_s: float,
     """
     p = p_params
     st = p_state
-    relaxed = p[P_RELAXED] == MODE_RELAXED
-    resting = p[P_RELAXED] == MODE_RESTING
+    relaxed = p[P_MODE] == MODE_RELAXED
+    resting = p[P_MODE] == MODE_RESTING
     if st[S_STARTED] == 0.0:
         st[S_STARTED] = 1.0
         st[S_T_LAST] = t_s
