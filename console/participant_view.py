@@ -21,6 +21,7 @@ measure sample-to-paint latency (`tests/perf/bench_view.py`).
 """
 from __future__ import annotations
 
+import dataclasses
 import html
 import math
 import threading
@@ -35,7 +36,8 @@ import viser
 ViewMode = Literal["trace", "avatar"]
 VIEW_MODES: tuple[str, ...] = ("trace", "avatar")
 
-FRAME_RATE_HZ = 60.0
+FRAME_RATE_HZ = 40.0  # >= 30 required; more only loads the browser and adds latency under load
+TRACE_POINTS_PER_S = 40.0
 PAST_S = 3.0  # how much measured trace stays on screen behind "now"
 ANGLE_RANGE_DEG = (-5.0, 105.0)
 WIDTH, HEIGHT = 1600, 900  # SVG user units; the SVG scales to the window
@@ -52,6 +54,7 @@ CHROME_STYLE = """<style>
 button, input, select, textarea, [role=slider], .mantine-Notifications-root,
 .mantine-Notification-root { display: none !important; }
 body, #root { background: %s !important; cursor: none; }
+canvas { display: none !important; }
 </style>""" % BACKGROUND
 
 
@@ -71,6 +74,7 @@ class ViewFrame:
     ref_angle_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))
     preview_s: float = 2.0
     sample_wall_ms: float = 0.0  # wall time at which the newest drawn sample existed
+    sent_wall_ms: float = 0.0  # wall time at which the frame was handed to the server
 
 
 def _x_of(t_rel_s: np.ndarray, preview_s: float) -> np.ndarray:
@@ -94,6 +98,7 @@ def _polyline(x: np.ndarray, y: np.ndarray) -> str:
 def _svg_open(frame: ViewFrame) -> str:
     return (
         f'<div id="exo-participant" data-mode="{frame.mode}" data-sample-wall-ms="{frame.sample_wall_ms:.3f}" '
+        f'data-sent-wall-ms="{frame.sent_wall_ms:.3f}" '
         f'style="position:fixed;inset:0;z-index:10000;background:{BACKGROUND};">'
         f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {WIDTH} {HEIGHT}" preserveAspectRatio="xMidYMid meet" '
         f'style="width:100vw;height:100vh;display:block;font-family:DejaVu Sans,Arial,sans-serif">'
@@ -270,9 +275,12 @@ class FrameBuilder:
             self._last_t_s = t_new
             self._offset_s = min(self._offset_s, wall_s - t_new)
             sample_wall_ms = (t_new + self._offset_s) * 1000.0
-            keep = t_s >= t_new - PAST_S
+            keep = np.flatnonzero(t_s >= t_new - PAST_S)
+            # ~100 points a second is smooth at this size; every sample would only cost paint time
+            step = max(1, int(round(keep.size / (PAST_S * TRACE_POINTS_PER_S))))
+            keep = np.unique(np.concatenate((keep[::-1][::step][::-1], keep[-1:])))
             past_t, past_a = t_s[keep] - t_new, angle_deg[keep]
-        ref_rel = np.linspace(-PAST_S, preview_s, 241)
+        ref_rel = np.linspace(-PAST_S, preview_s, int((PAST_S + preview_s) * TRACE_POINTS_PER_S) + 1)
         t_in_trial = np.clip(trial_t_s + ref_rel, 0.0, float(trial.duration_s))
         ref = np.asarray(trial.reference_at(t_in_trial), dtype=float)
         total = len(getattr(getattr(session, "expanded", None), "trials", ()) or ())
@@ -324,11 +332,12 @@ class ParticipantView:
         last = ""
         while not self._stop.is_set():
             try:
-                frame = self._builder.build(self._get_session(), self._mode, time.time())
-                content = render_html(frame)
+                wall_s = time.time()
+                frame = self._builder.build(self._get_session(), self._mode, wall_s)
+                content = render_html(dataclasses.replace(frame, sent_wall_ms=wall_s * 1000.0))
             except Exception as e:  # a half-started session must not kill the screen
                 content = render_html(ViewFrame(cue="Please wait", cue_detail=type(e).__name__))
-            if content != last:
+            if content.split('data-sent-wall-ms', 1)[0] != last.split('data-sent-wall-ms', 1)[0]:
                 self._screen.content = content
                 self.server.flush()
                 last = content

@@ -169,3 +169,18 @@ def wait_for(page, predicate, timeout_s: float, what: str, poll_s: float = 0.2):
 
 def wait_state(page, states: tuple[str, ...], timeout_s: float) -> str:
     return wait_for(page, lambda: (s := state_of(page)) in states and s, timeout_s, f"state in {states}")
+
+
+def press(page, button: str, done, what: str, tries: int = 3, wait_s: float = 5.0) -> None:
+    """Click a button until `done()` holds. The browser sends GUI events through a
+    50 ms throttle that keeps only the latest one, so a click right after another
+    input's event can be dropped; the console's buttons are idempotent, so a
+    second click is safe, and this is what an operator does too."""
+    for _ in range(tries):
+        page.get_by_role("button", name=button, exact=True).first.click()
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            if done():
+                return
+            time.sleep(0.1)
+    raise AssertionError(f"{button!r} did not lead to {what}; page says:\n{body_text(page)[:1500]}")

@@ -17,7 +17,7 @@ from matplotlib.image import imread
 
 from analysis.archive import read_archive
 from browser_pages import (
-    CHROMIUM, CHROMIUM_ARGS, SHORT_PROTOCOL, Served, body_text, choose, fill, open_page, state_of,
+    CHROMIUM, CHROMIUM_ARGS, SHORT_PROTOCOL, Served, body_text, choose, fill, open_page, press, state_of,
     wait_for, wait_state,
 )  # fmt: skip
 from rig.interface import Status
@@ -77,8 +77,7 @@ def start_short_protocol(page) -> None:
     page.get_by_role("tab", name="Protocol").click()
     choose(page, "Protocol", "browser-short")
     wait_for(page, lambda: "3 trials" in body_text(page), 10, "the expanded protocol")
-    page.get_by_role("button", name="Start session").click()
-    wait_state(page, ("RUNNING",), 20)
+    press(page, "Start session", lambda: state_of(page) == "RUNNING", "a running session")
 
 
 def archive_of(page) -> Path:
@@ -122,8 +121,7 @@ def test_form_validation_messages_sit_next_to_the_field(browser, console):
         # the message is rendered directly under the height field, above the next one
         text = body_text(page)
         assert text.index("Height (m)") < text.index("height_m") < text.index("Body mass (kg)")
-        page.get_by_role("button", name="Start session").click()
-        wait_for(page, lambda: "fix the participant form" in body_text(page), 10, "a refusal to start")
+        press(page, "Start session", lambda: "fix the participant form" in body_text(page), "a refusal to start")
         assert state_of(page) == "NO SESSION"
         fill(page, "Height (m)", "1.7")
         wait_for(page, lambda: "height_m" not in body_text(page), 10, "the message to go")
@@ -155,8 +153,7 @@ def test_whole_short_protocol_from_the_dashboard(browser, console, shots):
         wait_state(op, ("REVIEWING CALIBRATION",), 40)
         op.get_by_role("tab", name="Calibration").click()
         wait_for(op, lambda: "Calibration fit" in body_text(op), 10, "the calibration review")
-        op.get_by_role("button", name="Accept calibration").first.click()
-        wait_state(op, ("RUNNING",), 10)
+        press(op, "Accept calibration", lambda: state_of(op) == "RUNNING", "the run going on")
 
         wait_for(op, lambda: "Trial 2 / 3" in body_text(op) or "Trial 3 / 3" in body_text(op), 15, "an mjt trial")
         time.sleep(1.0)
@@ -198,12 +195,11 @@ def test_estop_mid_trial_reaches_the_safe_state(browser, console):
         fill_participant(op, "P02")
         start_short_protocol(op)
         time.sleep(3.0)  # inside the calibration sweep, motor armed
-        op.get_by_role("button", name="EMERGENCY STOP").click()
+        op.get_by_role("button", name="EMERGENCY STOP").click()  # one click, no retry: it must act on it
         wait_state(op, ("PAUSED", "ABORTED", "FAULTED"), 10)
         time.sleep(0.5)
         if state_of(op) == "PAUSED":
-            op.get_by_role("button", name="Abort").click()
-        wait_state(op, ("ABORTED", "FAULTED"), 15)
+            press(op, "Abort", lambda: state_of(op) in ("ABORTED", "FAULTED"), "an aborted session")
         path = archive_of(op)
     finally:
         octx.close()
@@ -233,12 +229,10 @@ def test_operator_controls_need_the_token_beyond_loopback(browser, tmp_path, pro
                 assert control not in text
             assert page.get_by_role("button").filter(has_text="Start").count() == 0
             fill(page, "Access token", "not-the-token")
-            page.get_by_role("button", name="Unlock").click()
-            wait_for(page, lambda: "Wrong token" in body_text(page), 10, "the refusal")
+            press(page, "Unlock", lambda: "Wrong token" in body_text(page), "the refusal")
             assert "Start session" not in body_text(page)
             fill(page, "Access token", served.token)
-            page.get_by_role("button", name="Unlock").click()
-            wait_for(page, lambda: "Start session" in body_text(page), 10, "the unlocked dashboard")
+            press(page, "Unlock", lambda: "Start session" in body_text(page), "the unlocked dashboard")
         finally:
             ctx.close()
         # The participant view on the same bind holds no controls at all.
