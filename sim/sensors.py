@@ -347,7 +347,7 @@ def encoder_step(enc_params: np.ndarray, enc_state: np.ndarray, t_s: float,
     period = p[E_CONTROL_PERIOD_S]
     if elapsed >= period * (1.0 - 1e-6):
         count = math.floor(cable_position_m / p[E_M_PER_COUNT])
-        # The firmware divides by its nominal period, not the measured one.
+        # Divide by whole nominal periods (the firmware knows its period, not a measured one).
         speed = (count - st[ES_COUNT_LAST]) * p[E_M_PER_COUNT] / (period * round(elapsed / period))
         st[ES_SPEED_M_S] = speed
         st[ES_MOTOR_RPM] = speed / p[E_SPOOL_RADIUS_M] * p[E_GEAR_RATIO] * 60.0 / (2.0 * math.pi)
