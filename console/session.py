@@ -362,6 +362,11 @@ class Session:
         return total
 
     @property
+    def rig_time_s(self) -> float:
+        """Rig time since the session started (this part)."""
+        return max(0.0, (self._last_t_us - self._t0_us) / 1e6)
+
+    @property
     def assistance(self) -> float:
         return self._assistance
 

@@ -116,6 +116,8 @@ class _Progress:
         self.total_s = max(total_s, 1e-9)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._lock = threading.Lock()
+        session.subscribe(self.on_event)
 
     def start(self) -> None:
         self._thread.start()
@@ -126,8 +128,17 @@ class _Progress:
         sys.stderr.write("\r" + " " * 100 + "\r")
         sys.stderr.flush()
 
+    def on_event(self, ev: dict[str, Any]) -> None:
+        if ev["type"] in ("trial_start", "rest_start", "session_end"):
+            self.draw()
+
     def _loop(self) -> None:
+        self.draw()
         while not self._stop.wait(0.25):
+            self.draw()
+
+    def draw(self) -> None:
+        with self._lock:
             s = self.session
             trial = s.current_trial
             left = s.time_left_s
@@ -198,12 +209,12 @@ def _run(args: argparse.Namespace) -> int:
     path = session.archive_path
     if path is not None:
         print(path)
-    run_s = sum(t.duration_s for t in session.trials if t.kind != "rest" and t.index >= session.start_trial_index)
+    run_s = session.rig_time_s
     size_mb = path.stat().st_size / 1e6 if path is not None and path.exists() else 0.0
     counts = ", ".join(f"{n} {k}" for k, n in sorted(statuses.items())) or "no trials"
     print(
         f"{participant.id} {protocol.name} part {session.part}: {state.value}; trials {counts}; "
-        f"{run_s:.0f} s of protocol in {wall_s:.1f} s ({run_s / max(wall_s, 1e-9):.0f}x real time); archive {size_mb:.1f} MB"
+        f"{run_s:.0f} s of rig time in {wall_s:.1f} s ({run_s / max(wall_s, 1e-9):.0f}x real time); archive {size_mb:.1f} MB"
     )
     if state is SessionState.finished:
         return 0
