@@ -425,10 +425,11 @@ class SerialRig(Rig):
 
     def _command_sequence(self, msgs: list, tries: int | None = None, *, while_down: bool = False) -> None:
         """Send frames in order and wait for every ACK. A frame without a reply is
-        sent again together with every frame after it, keeping their order."""
+        sent again together with every frame after it, keeping their order; the
+        link counts as lost after `tries` rounds in a row without progress."""
         tries = self._command_tries if tries is None else tries
-        start = 0
-        for attempt in range(tries):
+        start, rounds_without_progress = 0, 0
+        while True:
             if not self._connected and not while_down:
                 raise LinkLost(f"serial link to {self.port} is down ({self._down_reason}); reconnecting")
             window = [self._send_tracked(m) for m in msgs[start:]]
@@ -438,11 +439,14 @@ class SerialRig(Rig):
                     name = wire.MsgType(pending.mtype).name
                     raise RigError(f"the rig refused {name}: {pending.reply.reason}")
                 if pending.reply is None:
-                    start += i
-                    self._commands_retried += 1
                     break
             else:
                 return
+            start += i
+            rounds_without_progress = 0 if i > 0 else rounds_without_progress + 1
+            self._commands_retried += 1
+            if rounds_without_progress >= tries:
+                break
         name = wire.MsgType(wire.message_type(msgs[start])).name
         self._lose_link(f"no reply to {name} after {tries} tries")
         raise LinkLost(f"serial link to {self.port} lost: no reply to {name} after {tries} tries")

@@ -17,9 +17,9 @@ answered at once) and every `poll_s` to forward the plant's telemetry.
 """
 from __future__ import annotations
 
+import dataclasses
 import errno
 import os
-import random
 import select
 import shutil
 import tempfile
@@ -28,6 +28,8 @@ import time
 import tty
 from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
 
 from rig import wire
 from rig.config import ConfigError, RigConfig
@@ -68,10 +70,11 @@ class EmulatedDevice:
         self.name = name
         self._plant_factory = plant_factory or _default_plant_factory
         self._poll_s = poll_s
-        self._rng = random.Random(seed ^ 0x5EED)
+        self._rng = np.random.default_rng([seed, 0x5EED])
         self._dir = Path(tempfile.mkdtemp(prefix="exoconsole-emu-"))
         self.path = str(self._dir / "ttyEMU0")
         self.pty_path = ""
+        self._outbuf = bytearray()
         self._master: int | None = None
         self._slave: int | None = None
         self._lock = threading.Lock()  # guards the pty fds and the fault switches against the control methods
@@ -83,12 +86,12 @@ class EmulatedDevice:
         self.sent_samples: dict[int, Sample] | None = {} if keep_sent else None
         self.last_sample: Sample | None = None
         self.counters = {"frames_in": 0, "frames_out": 0, "telemetry_dropped": 0, "watchdog_trips": 0, "resets": 0}
+        self._warm_up()
         self._boot()
 
     # --- control, from any thread -----------------------------------------------------------------------------------
     def start(self) -> str:
         """Open the pty and serve in a background thread; returns the path to open."""
-        self._warm_up()
         self._plug()
         self._running = True
         self._thread = threading.Thread(target=self._serve, name="emulated-device", daemon=True)
@@ -172,7 +175,13 @@ class EmulatedDevice:
     def _boot(self) -> None:
         self._plant = self._plant_factory(self.seed)  # the same seed after a reset: the same "hardware"
         self._plant.open()
-        self.boot_id = self._rng.getrandbits(32)
+        # The plant runs from power-up, so its clock keeps pace with the wall clock
+        # (a plant left unconfigured would catch up on the whole idle time at the
+        # host's first configure, in one long stall). CONFIGURED is reported only
+        # once the host has configured it.
+        self._plant.configure(RigConfig())
+        self._host_configured = False
+        self.boot_id = int(self._rng.integers(0, 2**32))
         self._tx_seq = 0
         self._decoder = wire.Decoder()
         self._host_connected = False  # a HELLO came and the watchdog has not fired since
@@ -233,10 +242,9 @@ class EmulatedDevice:
             self._trip_watchdog()
         for s in samples:
             faults = s.faults | int(self._latched)
-            if faults != s.faults:
-                s = Sample(s.t_us, s.seq, s.angle_deg, s.angular_velocity_deg_s, s.force_n, s.force_ref_n,
-                           s.command_force_n, s.command_speed_m_s, s.motor_speed_rpm, s.cable_speed_m_s,
-                           s.status, faults)  # fmt: skip
+            status = s.status if self._host_configured else s.status & ~Status.CONFIGURED
+            if faults != s.faults or status != s.status:
+                s = dataclasses.replace(s, status=int(status), faults=faults)
             self.last_sample = s
             if not self._host_connected:
                 continue
@@ -298,8 +306,12 @@ class EmulatedDevice:
                     self._nack(mtype, seq, wire.NackReason.BAD_CONFIG, str(exc))
                     return
                 self._plant.configure(config)
+                self._host_configured = True
                 self._latched &= ~Fault.DEVICE_RESET
             elif isinstance(msg, wire.Arm):
+                if not self._host_configured:
+                    self._nack(mtype, seq, wire.NackReason.BAD_STATE, "arm: configure the rig first")
+                    return
                 self._plant.arm()
                 self._latched = Fault(0)
             elif isinstance(msg, wire.Disarm):
@@ -338,12 +350,10 @@ class EmulatedDevice:
     def _corrupt(self, data: bytes, fraction: float) -> bytes:
         if fraction <= 0.0:
             return data
-        rng = self._rng
-        buf = bytearray(data)
-        for i in range(len(buf)):
-            if rng.random() < fraction:
-                buf[i] ^= rng.randrange(1, 256)
-        return bytes(buf)
+        buf = np.frombuffer(data, dtype=np.uint8).copy()
+        hit = self._rng.random(buf.size) < fraction
+        buf[hit] ^= self._rng.integers(1, 256, size=int(hit.sum()), dtype=np.uint8)
+        return buf.tobytes()
 
 
 def _as_float32(s: Sample) -> Sample:

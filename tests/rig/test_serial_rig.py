@@ -63,16 +63,20 @@ def _until_link_lost(rig: SerialRig, within_s: float = 5.0) -> LinkLost:
     raise AssertionError(f"no LinkLost within {within_s} s")
 
 
-def _until_samples(rig: SerialRig, within_s: float = 5.0) -> list[Sample]:
+def _until_reconnected(rig: SerialRig, within_s: float = 5.0) -> list[Sample]:
+    """Wait until the link is back, then return the next telemetry."""
     end = time.monotonic() + within_s
     while time.monotonic() < end:
         try:
-            s = rig.samples(0.05)
+            rig.samples(0.05)
         except LinkLost:
             continue
-        if s:
-            return s
-    raise AssertionError(f"no samples within {within_s} s")
+        if rig.link_stats().connected:
+            break
+    assert rig.link_stats().connected, f"not reconnected within {within_s} s"
+    while not (s := rig.samples(0.05)):
+        pass
+    return s
 
 
 def _arm_with_force(rig: SerialRig, force_n: float = 40.0) -> None:
@@ -156,7 +160,7 @@ def test_unplug_mid_trial_is_safe_told_and_recovers(rig: SerialRig, device: Emul
     with pytest.raises(LinkLost):
         rig.arm()
     device.replug()
-    after = _until_samples(rig)
+    after = _until_reconnected(rig)
     assert rig.link_stats().reconnects == 1
     assert "watchdog fired while armed" in rig.reconnect_report
     assert not after[-1].status & Status.ARMED  # not re-armed behind the caller's back
@@ -174,7 +178,7 @@ def test_a_silent_device_is_detected_and_stopped(rig: SerialRig, device: Emulate
     assert "silent" in str(lost)
     assert _until(lambda: _device_safe(device))  # the host's e-stop (or the watchdog) stopped it
     device.set_silent(False)
-    _until_samples(rig)
+    _until_reconnected(rig)
     assert rig.link_stats().connected and rig.link_stats().reconnects == 1
 
 
@@ -184,7 +188,7 @@ def test_a_device_reset_is_reported_and_the_rig_reconfigured(rig: SerialRig, dev
     device.reset()
     lost = _until_link_lost(rig)
     assert "restarted" in str(lost)
-    after = _until_samples(rig)
+    after = _until_reconnected(rig)
     assert "restarted" in rig.reconnect_report
     assert after[-1].status & Status.CONFIGURED and not after[-1].status & Status.ARMED
     assert after[-1].t_us < 2_000_000  # the rig clock restarted with the device
@@ -208,7 +212,7 @@ def test_small_commands_get_through_one_percent_corruption_towards_the_device() 
             rig.configure(CONFIG)  # 400 bytes of JSON: may well not get through
         except LinkLost:
             dev.corrupt_host_fraction = 0.0  # ... and then the caller is told; configure on a clean line
-            _until_samples(rig)
+            assert _until(lambda: rig.link_stats().connected)
             rig.configure(CONFIG)
             dev.corrupt_host_fraction = 0.01
         for _ in range(10):
