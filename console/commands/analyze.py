@@ -64,6 +64,11 @@ def _print_text(results: list[SessionResult], summary: dict[str, dict[str, Stat]
 
 
 def _run(args: argparse.Namespace) -> int:
+    folders = [str(f) for f in args.files if f.is_dir()]
+    if folders:
+        print(f"exoconsole analyze: {', '.join(folders)} is a folder; give .mcap files (or use `exoconsole study DIR`)",
+              file=sys.stderr)  # fmt: skip
+        return 2
     missing = [str(f) for f in args.files if not f.is_file()]
     if missing:
         print(f"exoconsole analyze: no such file: {', '.join(missing)} (give .mcap archives written by `exoconsole run`)",

@@ -55,7 +55,7 @@ def _schema(title: str) -> bytes:
 def write_session(path: Path, s: SyntheticSession) -> Path:
     """Write `s` as a complete session archive; returns the path."""
     with open(path, "wb") as f:
-        w = Writer(f, chunk_size=64 * 1024)
+        w = Writer(f, chunk_size=512 * 1024)
         w.start(profile="", library="tests")
         ch = {}
         for topic in ("/telemetry", "/reference", "/events", "/config"):
@@ -79,10 +79,15 @@ def write_session(path: Path, s: SyntheticSession) -> Path:
         def event(t: int, typ: str, idx: int, detail: dict[str, Any]) -> None:
             put("/events", t, {"t_us": t, "type": typ, "trial_index": idx, "source": "session", "detail": detail})
 
+        tel_fmt = ('{"t_us":%d,"seq":%d,"angle_deg":%.6f,"angular_velocity_deg_s":0.0,"force_n":%.6f,"force_ref_n":%.6f,'
+                   '"command_force_n":0.0,"command_speed_m_s":0.0,"motor_speed_rpm":0.0,"cable_speed_m_s":0.0,'
+                   '"status":3,"faults":0,"trial_index":%d}')  # fmt: skip
+
         def telemetry(t: int, idx: int, angle: float, force: float, force_ref: float) -> None:
             nonlocal seq
-            row = dict(zip(TEL_FIELDS, (t, seq, angle, 0.0, force, force_ref, 0.0, 0.0, 0.0, 0.0, 3, 0, idx), strict=True))
-            put("/telemetry", t, row)
+            ns = START_NS + (t - T0_US) * 1000
+            w.add_message(ch["/telemetry"], log_time=ns, publish_time=ns,
+                          data=(tel_fmt % (t, seq, angle, force, force_ref, idx)).encode())
             seq += 1
 
         event(t_us, "session_start", -1, {})
@@ -97,15 +102,19 @@ def write_session(path: Path, s: SyntheticSession) -> Path:
             event(t_us, "trial_start", i, detail)
             t_s = np.arange(int(tr.duration_s * RATE_HZ)) / RATE_HZ
             sig = tr.signals(t_s)
-            for k, tk in enumerate(t_s):
-                t = t_us + int(round(tk * 1e6))
-                telemetry(t, i, float(sig["angle_deg"][k]), float(sig["force_n"][k]), float(sig["force_ref_n"][k]))
-                r = {"t_us": t, "trial_index": i}
-                if "ref_angle_deg" in sig:
-                    r["angle_deg"] = float(sig["ref_angle_deg"][k])
-                if "ref_force_n" in sig:
-                    r["force_n"] = float(sig["ref_force_n"][k])
-                put("/reference", t, r)
+            ref_name, ref_key = ("angle_deg", "ref_angle_deg") if "ref_angle_deg" in sig else ("force_n", "ref_force_n")
+            has_ref = ref_key in sig  # a trial without an angle or force reference (e.g. cable speed) records none
+            if not has_ref:
+                sig[ref_key] = np.zeros(t_s.size)
+            ref_fmt = '{"t_us":%d,"trial_index":' + str(i) + ',"' + ref_name + '":%.6f}'
+            stamps = t_us + np.round(t_s * 1e6).astype(np.int64)
+            rows = zip(stamps.tolist(), sig["angle_deg"].tolist(), sig["force_n"].tolist(), sig["force_ref_n"].tolist(),
+                       sig[ref_key].tolist(), strict=True)  # fmt: skip
+            for t, angle, force, force_ref, ref in rows:
+                telemetry(t, i, angle, force, force_ref)
+                ns = START_NS + (t - T0_US) * 1000
+                if has_ref:
+                    w.add_message(ch["/reference"], log_time=ns, publish_time=ns, data=(ref_fmt % (t, ref)).encode())
             t_us += int(round(tr.duration_s * 1e6))
             event(t_us, "trial_end", i, {"status": tr.status})
             start_s += tr.duration_s + s.gap_s
@@ -148,7 +157,7 @@ def ga_force_n(angle_deg: np.ndarray) -> np.ndarray:
 
 
 def sine_trial(condition: str, f_hz: float, angle_tau_s: float, force_delay_s: float) -> SyntheticTrial:
-    cycles = max(3, int(np.ceil(20 * f_hz)))
+    cycles = 4
     duration = cycles / f_hz
 
     def sig(t: np.ndarray) -> dict[str, np.ndarray]:
