@@ -66,6 +66,7 @@ class ViewFrame:
     cue: str | None = None  # big text instead of the trace/avatar
     cue_detail: str = ""  # smaller line under the cue (a timer, "thank you")
     countdown: int | None = None  # a big number, e.g. the last seconds of a rest
+    timer: str = ""  # a rest's time left, m:ss
     header: str = ""  # small line at the top (trial progress)
     hint: str = ""  # line under the header (e.g. "relax your arm")
     past_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # measured, relative to now (<= 0)
@@ -177,15 +178,19 @@ def _avatar_svg(frame: ViewFrame) -> str:
 
 
 def _cue_svg(frame: ViewFrame) -> str:
-    out = [f'<text x="{WIDTH / 2}" y="{HEIGHT * 0.40:.0f}" font-size="150" font-weight="bold" fill="{TEXT_COLOUR}" '
-           f'text-anchor="middle">{html.escape(frame.cue or "")}</text>']
-    if frame.countdown is not None:
-        out.append(f'<text x="{WIDTH / 2}" y="{HEIGHT * 0.82:.0f}" font-size="300" font-weight="bold" fill="{MEASURED_COLOUR}" '
-                   f'text-anchor="middle">{frame.countdown}</text>')
+    cue = frame.cue or ""
+    size = min(150, int(2.4 * WIDTH / max(1, len(cue))))  # long cues shrink to stay on screen
+    out = [f'<text x="{WIDTH / 2}" y="{HEIGHT * 0.30:.0f}" font-size="{size}" font-weight="bold" fill="{TEXT_COLOUR}" '
+           f'text-anchor="middle">{html.escape(cue)}</text>']
     if frame.cue_detail:
-        y = HEIGHT * 0.58 if frame.countdown is not None else HEIGHT * 0.62
-        out.append(f'<text x="{WIDTH / 2}" y="{y:.0f}" font-size="90" fill="{REFERENCE_COLOUR}" '
+        size = min(90, int(2.4 * WIDTH / max(1, len(frame.cue_detail))))
+        out.append(f'<text x="{WIDTH / 2}" y="{HEIGHT * 0.47:.0f}" font-size="{size}" fill="{REFERENCE_COLOUR}" '
                    f'text-anchor="middle">{html.escape(frame.cue_detail)}</text>')
+    big = str(frame.countdown) if frame.countdown is not None else frame.timer
+    if big:
+        size = 300 if frame.countdown is not None else 220
+        out.append(f'<text x="{WIDTH / 2}" y="{HEIGHT * 0.85:.0f}" font-size="{size}" font-weight="bold" '
+                   f'fill="{MEASURED_COLOUR}" text-anchor="middle">{html.escape(big)}</text>')
     return "".join(out)
 
 
@@ -245,7 +250,7 @@ class FrameBuilder:
             return ViewFrame(mode=mode, cue="Please wait", cue_detail="Checking the calibration")
         if state == "resting":
             cue = str(trial.params.get("cue", "") or "Rest") if trial is not None and trial.kind == "rest" else "Rest"
-            return self._rest_frame(mode, float(getattr(session, "rest_remaining_s", 0.0) or 0.0), cue[:1].upper() + cue[1:])
+            return self._rest_frame(mode, float(getattr(session, "rest_remaining_s", 0.0) or 0.0), cue)
         if state == "idle" or trial is None:
             return ViewFrame(mode=mode, cue="Get ready", cue_detail="The session will start soon")
         reference = getattr(trial, "reference", "none")
@@ -256,9 +261,12 @@ class FrameBuilder:
         return self._task_frame(session, trial, mode, wall_s)
 
     def _rest_frame(self, mode: ViewMode, remaining_s: float, cue: str) -> ViewFrame:
+        """A rest: its cue ("Rest: relax your arm" -> "Rest" over "relax your arm") and timer,
+        then a countdown over its last seconds."""
         if remaining_s <= COUNTDOWN_S:
             return ViewFrame(mode=mode, cue="Get ready", countdown=max(1, int(math.ceil(remaining_s))))
-        return ViewFrame(mode=mode, cue=cue, cue_detail=_mmss(remaining_s))
+        head, _, tail = cue.partition(":")
+        return ViewFrame(mode=mode, cue=head.strip().capitalize() or "Rest", cue_detail=tail.strip(), timer=_mmss(remaining_s))
 
     def _task_frame(self, session: Any, trial: Any, mode: ViewMode, wall_s: float) -> ViewFrame:
         preview_s = float(getattr(trial, "preview_s", 2.0) or 2.0)

@@ -134,6 +134,9 @@ def test_whole_short_protocol_from_the_dashboard(browser, console, shots):
     pctx, pv = open_page(browser, console.urls["participant view"], 1600, 900)
     try:
         fill_participant(op, "P01")
+        op.get_by_role("tab", name="Assistance").click()
+        choose(op, "Shows", "avatar")
+        wait_for(pv, lambda: pv.locator("#exo-participant[data-mode=avatar]").count() == 1, 10, "the avatar mode")
         start_short_protocol(op)
         assert op.get_by_role("button", name="Start session").is_disabled()
         # A second operator tab sees the same run, and a reload does not disturb it.
@@ -145,12 +148,25 @@ def test_whole_short_protocol_from_the_dashboard(browser, console, shots):
         op.wait_for_function("window.__viserSceneTree !== undefined", timeout=30000)
         wait_state(op, ("RUNNING",), 10)
         time.sleep(2.0)
-        png = shots / "participant-calibration.png"
+        png = shots / "participant-avatar.png"
         pv.screenshot(path=str(png))
-        assert colour_pixels(png, REFERENCE_RGB) > 3000 and colour_pixels(png, MEASURED_RGB) > 1000
+        assert colour_pixels(png, MEASURED_RGB) > 5000, "no solid measured arm"
+        assert colour_pixels(png, REFERENCE_RGB, tol=60) + colour_pixels(png, (0x16, 0x4A, 0x58), tol=30) > 3000, "no reference arm"
         assert pv.locator("button:visible").count() == 0
 
         wait_state(op, ("REVIEWING CALIBRATION",), 40)
+        # An assistance change during the run asks first, then is logged.
+        op.get_by_role("tab", name="Assistance").click()
+        choose(op, "Shows", "trace")
+        slider = op.locator("[role=slider]:visible").first
+        slider.focus()
+        for _ in range(5):
+            slider.press("ArrowLeft")
+        wait_for(op, lambda: slider.get_attribute("aria-valuenow") == "70", 5, "the slider at 70 %")
+        time.sleep(0.3)
+        press(op, "Apply assistance to the running session", lambda: "Change assistance" in body_text(op), "a confirmation")
+        assert "70 %" in body_text(op)
+        press(op, "Confirm", lambda: "Change assistance" not in body_text(op), "the confirmation to close")
         op.get_by_role("tab", name="Calibration").click()
         wait_for(op, lambda: "Calibration fit" in body_text(op), 10, "the calibration review")
         press(op, "Accept calibration", lambda: state_of(op) == "RUNNING", "the run going on")
@@ -187,6 +203,9 @@ def test_whole_short_protocol_from_the_dashboard(browser, console, shots):
     assert fits and fits[-1]["source"] in ("session", "operator"), types
     assert any(e["type"] == "operator_action" and e["detail"]["action"] == "accept_calibration" for e in arch.events)
     assert arch.telemetry["t_us"].size > 200 * 20  # ~30 s at 200 Hz, gaps allowed
+    changes = [e for e in arch.events if e["type"] == "operator_action" and e["detail"]["action"] == "set_assistance"]
+    assert [c["detail"]["value"] for c in changes] == [pytest.approx(0.70)], changes
+    assert changes[0]["source"] == "operator" and changes[0]["t_us"] > 0
 
 
 def test_estop_mid_trial_reaches_the_safe_state(browser, console):
