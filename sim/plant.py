@@ -61,6 +61,24 @@ exact. The slow motor-mass/cable mode (7-12 Hz) is the only explicit one. The
 joint's cable geometry is exact once per control period and advanced by
 dx_e = l dtheta in between.
 
+The closed loop (`run_chunk`)
+----------------------------
+Per control period (1 ms): the sensors (`sim.sensors`: IMU at 200 Hz with 5 ms
+delay and drifting bias on the joint, load cell at the end effector, motor
+encoder differenced over the period) sample the plant; `rig.controllers.
+controller_step` computes (mode, command), applied from the *next* period on
+(one sample of delay); the participant's torque (`sim.participant`) is held over
+the period; the plant runs PL_N_SUB sub-steps. Nothing in the plant knows which
+controller runs: the differences between DF, DFF and IF come from the current
+vs speed loop acting on the same mass, cable and sheath.
+
+Identified friction, as this plant gives it: pulling the 500 g weight at v,
+the motor force is (E (m_w g + f_p) + F_c + f_0 + (c + b_m) v) / eta =
+11.1 N + 54.3 kg/s v (the study: 10.59 N + 54.71 kg/s v); break-away at the motor
+(E_s m_w g + F_s + f_0) / eta = 15-22 N (the study: 20 N). The compensator's
+F_ff(v) is an approximation of this, not a copy: the plant's friction grows with
+tension and depends on direction, F_ff does not.
+
 Parameters (index constants PL_*; values are `plant_params` defaults)
 ---------------------------------------------------------------------
 | parameter | value | unit | source |
@@ -78,7 +96,7 @@ Parameters (index constants PL_*; values are `plant_params` defaults)
 | f_0 | 0.5 | N | estimate (no-load friction at the cable) |
 | b_m | 14 | N s/m | estimate (motor iron/viscous losses) |
 | tau_i | 0.15 | ms | estimate (ESCON current loop) |
-| i_max | 2.76 | A | nominal current, catalogue (current limit set to it) |
+| i_max | 2.76 | A | nominal current, catalogue (current limit set to it: 316 N of motor force) |
 | V | 24 | V | study supply |
 | speed loop K_pv, K_iv | 28.7 A/(m/s), 1800 A/m | - | estimate: ~40 Hz with 13 kg |
 | k_1 | 60 | kN/m | estimate (0.5 m of Dyneema, EA ~30 kN) |

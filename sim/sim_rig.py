@@ -318,20 +318,35 @@ class SimRig(Rig):
 
     def _build_plant(self, config: RigConfig) -> None:
         """(Re)build the plant when the end effector or body changed; re-tether
-        the cable when a condition ties it on or off (suit, unpowered)."""
+        the cable when a condition ties it on or off (suit, unpowered).
+
+        The body (the arm or pendulum and the cable geometry) comes from a
+        geometric G/A model: its anthropometrics (defaults if None), geometry and,
+        on the pendulum, gravity torque. A fitted model describes the force
+        curve, not the body, so it keeps the body already built for this end
+        effector (defaults if there is none yet).
+        """
         ee = config.end_effector
         ga = config.ga_model
-        geometry = ga.geometry if ga is not None else CableGeometry()
-        if ee == "suit":
-            anthro = ga.anthropometrics if (ga is not None and ga.anthropometrics is not None) else Anthropometrics()
-            inertia = arm_segments(anthro).inertia_about_shoulder_kg_m2
-            tau_g = gravity_torque_max_nm(anthro)
+        prev = self._body_key
+        if (ga is None or ga.kind == "fitted") and prev is not None and prev[0] == ee:
+            key = prev
         else:
-            anthro = None
-            tau_g = ga.gravity_torque_max_nm if (ee == "pendulum" and ga is not None) else PENDULUM_GRAVITY_TORQUE_NM
+            geometry = ga.geometry if ga is not None else CableGeometry()
+            if ee == "suit":
+                anthro = ga.anthropometrics if (ga is not None and ga.anthropometrics is not None) else Anthropometrics()
+                tau_g = gravity_torque_max_nm(anthro)
+            else:
+                anthro = None
+                use_ga = ee == "pendulum" and ga is not None and ga.kind == "geometric"
+                tau_g = ga.gravity_torque_max_nm if use_ga else PENDULUM_GRAVITY_TORQUE_NM
+            key = (ee, anthro, geometry, round(tau_g, 9))
+        _, anthro, geometry, tau_g = key
+        if anthro is not None:
+            inertia = arm_segments(anthro).inertia_about_shoulder_kg_m2
+        else:
             inertia = tau_g * PENDULUM_ARM_M / plant.G_M_S2 + PENDULUM_ROD_INERTIA_KG_M2
         tethered = not (ee == "suit" and config.controller == "unpowered")
-        key = (ee, anthro, geometry, round(tau_g, 9))
         if key != self._body_key or self._plant_p is None:
             p = plant.plant_params(ee, tethered=tethered, geometry=(geometry.a_m, geometry.b_m, geometry.phi_rad),
                                    limb_inertia_kg_m2=inertia, limb_gravity_torque_nm=tau_g)

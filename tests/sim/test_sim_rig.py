@@ -2,6 +2,7 @@
 status and fault bits, e-stop from another thread, reproducibility."""
 from __future__ import annotations
 
+import dataclasses
 import threading
 
 import numpy as np
@@ -157,3 +158,19 @@ def test_paced_rig_never_runs_ahead_of_the_wall_clock():
         got += rig.samples(timeout_s=0.05)
         assert rig.now_us() <= (time.monotonic() - t0) * 1e6 + 1000
     assert got, "a paced rig delivered no samples in 5 calls"
+
+
+def test_a_fitted_model_keeps_the_body_and_its_state():
+    anthro = Anthropometrics(body_mass_kg=90.0, height_m=1.9)
+    ga = geometric_ga_model(anthro, CableGeometry(a_m=0.1, b_m=0.22))
+    rig = opened(RigConfig(controller="IF", reference_source="ga_model", ga_model=ga, end_effector="suit"))
+    rig.arm()
+    run_for(rig, 0.5)
+    plant_before = rig._plant_p.copy()
+    t_before = rig.now_us()
+    fitted = dataclasses.replace(ga, kind="fitted", fitted_params=(60.0, 0.5, 0.3, 0.3, 1.0, 0.5), anthropometrics=None,
+                                 geometry=CableGeometry())  # fmt: skip
+    rig.disarm()
+    rig.configure(RigConfig(controller="IF", reference_source="ga_model", ga_model=fitted, end_effector="suit"))
+    np.testing.assert_array_equal(rig._plant_p, plant_before)
+    assert rig.now_us() == t_before
