@@ -213,7 +213,7 @@ class ArchiveWriter:
         chunk_size: int = 1 << 20,
         flush_interval_s: float = 0.25,
         opener: Callable[[Path], IO[bytes]] | None = None,
-        zstd_level: int = 3,
+        zstd_level: int = 1,
     ):
         self.path = Path(path)
         self.chunk_size = chunk_size

@@ -385,7 +385,8 @@ class Session:
         if s is SessionState.resting:
             return {"pause", "skip_rest", "skip", "abort", "estop"} | tune
         if s is SessionState.reviewing_calibration:
-            return {"accept_calibration", "redo_calibration", "abort", "estop"} | tune
+            fit_ok = bool(getattr(self.calibration, "ok", False))
+            return {"redo_calibration", "skip", "abort", "estop"} | ({"accept_calibration"} if fit_ok else set()) | tune
         if s is SessionState.idle:
             return {"estop"} | tune
         return {"estop"}
@@ -393,6 +394,10 @@ class Session:
     def _request(self, action: str, value: Any, source: str) -> None:
         with self._state_lock:
             allowed = self.allowed_actions()
+            if action == "accept_calibration" and self._state is SessionState.reviewing_calibration and action not in allowed:
+                problems = "; ".join(getattr(self.calibration, "problems", []) or ["no fit"])
+                raise ActionNotAllowed(f"the calibration fit failed its checks ({problems}): redo the calibration, "
+                                       "or skip to carry on with the geometric model")  # fmt: skip
             if action not in allowed:
                 raise ActionNotAllowed(
                     f"{action} is not possible while the session is {self._state.value}; "
@@ -847,7 +852,7 @@ class Session:
             if self._window is w:
                 self._end_window("completed")
                 if trial.kind == "calibration":
-                    if self._after_calibration(trial):
+                    if self._after_calibration(trial, w.start_us):  # type: ignore[union-attr]
                         return
                     attempt += 1
                     continue
@@ -888,38 +893,43 @@ class Session:
         self._emit("trial_end", {"status": status, "attempt": 1})
         self._done.add(trial.index)
 
-    def _after_calibration(self, trial: Any) -> bool:
-        """Fit the G/A model to the sweep just run; True when the session may go on."""
+    def _after_calibration(self, trial: Any, start_us: int) -> bool:
+        """Fit the G/A model to the sweep just run; True when the session may go on, False to redo.
+
+        Headless (auto_accept_calibration): accepted when the fit passes its checks, else recorded
+        and the session carries on with the geometric model. Otherwise the operator reviews it:
+        accept (only a fit that passed), redo, or skip (keep the geometric model)."""
         from analysis.ga_fit import fit_ga_model
 
         a = np.concatenate(self._trial_cols) if self._trial_cols else np.zeros((0, len(Sample.FIELDS)))
+        a = a[a[:, _T] >= start_us + trial.analysed_from_s * 1e6]  # the approach to the start is not part of the sweep
         try:
             fit = fit_ga_model(a[:, _ANGLE], a[:, _FORCE], sample_rate_hz=float(self.telemetry_rate_hz),
                                geometric=self._geometric_model)  # fmt: skip
-        except Exception as e:  # a failed fit is recorded; the geometric model carries on
+        except Exception as e:  # a fit that breaks is recorded; the geometric model carries on
             self._emit("calibration_fit", {"ok": False, "problems": [f"fit failed: {e}"], "accepted": False})
             return True
         self.calibration = fit
         detail = dict(fit.to_dict())
         if self.auto_accept_calibration:
-            accepted = bool(fit.ok)
-            decision = "accept_calibration" if accepted else "carry_on"
+            decision = "accept_calibration" if fit.ok else "geometric model kept (fit failed its checks)"
         else:
             self._emit("calibration_fit", {**detail, "accepted": None, "awaiting": "operator"})
             decision = self._wait_decision(SessionState.reviewing_calibration)
-            accepted = decision == "accept_calibration"
+            self._set_state(SessionState.running)
             if decision == "redo_calibration":
                 self._emit("calibration_fit", {**detail, "accepted": False, "decision": "redo"})
                 return False
-        if not accepted:
-            self._emit("calibration_fit", {**detail, "accepted": False,
-                                           "decision": "geometric model kept" if not fit.ok else decision})  # fmt: skip
+            if decision != "accept_calibration":
+                decision = "geometric model kept (operator skipped)"
+        if decision != "accept_calibration":
+            self._emit("calibration_fit", {**detail, "accepted": False, "decision": decision})
             return True
         ga = fit.to_config(self._geometric_model)
         self._ga_model = ga
         self._calibration_accepted = True
         ga_dict = dataclasses.asdict(ga)
-        self._emit("calibration_fit", {**detail, "accepted": True, "ga_model": ga_dict})
+        self._emit("calibration_fit", {**detail, "accepted": True, "decision": "accepted", "ga_model": ga_dict})
         assert self._writer is not None
         self._write_pending()
         self._writer.add_attachment("calibration-fit.json", "application/json",
