@@ -2,11 +2,15 @@
 compared with the in-process SimRig it wraps."""
 from __future__ import annotations
 
+import json
 import os
 import select
+import subprocess
+import sys
 import time
 import tty
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -202,3 +206,53 @@ def test_a_plant_fault_is_announced_with_a_fault_frame(host: Host) -> None:
         reports += [f.message for f in host.read(0.05) if isinstance(f.message, wire.FaultReport)]
     assert reports and reports[0].faults & Fault.FORCE_LIMIT and "FORCE_LIMIT" in reports[0].text
     assert sum("FORCE_LIMIT" in r.text for r in reports) == 1  # announced once, not per sample
+
+
+# --- a headless protocol run through `exoconsole run --rig serial` -------------------------------------------------
+SHORT_RAMP = """
+description = "one short bench ramp (test)"
+kind = "bench"
+end_effector = "fixed"
+[conditions]
+names = ["DF"]
+order = "fixed"
+[[blocks]]
+name = "ramp"
+trial = "ramp"
+repetitions = 1
+[blocks.reference]
+peak_n = 90
+rate_n_s = 45
+lead_s = 0.5
+hold_s = 0.5
+rest_s = 0.5
+pretension_n = 5
+"""
+# Sheath stick-slip is chaotic (DESIGN.md): single traces diverge, statistics agree.
+# Stated tolerance for one ramp: RMSE within 20 % of the in-process run's.
+RAMP_RMSE_TOLERANCE = 0.20
+
+
+def _run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "console.cli", *args], capture_output=True, text=True, timeout=120)
+
+
+def _ramp_rmse_n(out: Path) -> float:
+    r = _run_cli("analyze", "--json", *map(str, out.glob("*.mcap")))
+    assert r.returncode == 0, r.stderr
+    (trial,) = json.loads(r.stdout)["trials"]
+    assert trial["status"] == "completed"
+    return float(trial["metrics"]["ramp_rmse_n"])
+
+
+def test_a_protocol_run_over_the_serial_link_matches_the_sim(tmp_path: Path) -> None:
+    protocol = tmp_path / "short-ramp.toml"
+    protocol.write_text(SHORT_RAMP)
+    common = ("--protocol", str(protocol), "--participant", "T01", "--seed", "4")
+    r = _run_cli("run", "--rig", "sim", *common, "--out", str(tmp_path / "sim"))
+    assert r.returncode == 0, r.stderr
+    with EmulatedDevice(seed=4) as dev:
+        r = _run_cli("run", "--rig", "serial", "--port", dev.path, *common, "--out", str(tmp_path / "serial"))
+    assert r.returncode == 0, r.stderr
+    in_process, over_wire = _ramp_rmse_n(tmp_path / "sim"), _ramp_rmse_n(tmp_path / "serial")
+    assert abs(over_wire - in_process) <= RAMP_RMSE_TOLERANCE * in_process, (over_wire, in_process)
