@@ -107,6 +107,7 @@ class SerialRig(Rig):
         if self._opened and self._info is not None:
             return self._info
         self._closing = False
+        self._lost_reason = None
         self._open_port()
         self._start_threads()
         try:
