@@ -961,6 +961,15 @@ class Session:
             self._emit("session_start", {"protocol": self.protocol.name, "seed": self.seed, "part": self.part,
                                          "session_id": self.session_id, "start_trial_index": self.start_trial_index,
                                          "realtime": self.realtime, "participant": self.participant.id})  # fmt: skip
+            if self._calibration_accepted and self._ga_model is not None and self.resumed_from is not None:
+                # Carried over, and archived again so that every part names the model it ran with.
+                ga_dict = dataclasses.asdict(self._ga_model)
+                self._emit("calibration_fit", {"accepted": True, "decision": f"carried over from {self.resumed_from.name}",
+                                               "ga_model": ga_dict})  # fmt: skip
+                self._write_pending()
+                self._writer.add_attachment("calibration-fit.json", "application/json",  # type: ignore[union-attr]
+                                            json.dumps({"fit": None, "ga_model": ga_dict, "carried_over_from": self.resumed_from.name},
+                                                       indent=1, default=_json_default).encode(), self._start_ns)  # fmt: skip
             previous_condition: str | None = None
             for trial in self.trials:
                 if trial.index < self.start_trial_index or trial.index in self._done:
