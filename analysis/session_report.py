@@ -89,6 +89,7 @@ class SessionResult:
     condition_metrics: dict[str, dict[str, Any]]  # per condition, over a sine sweep: bandwidths
     rmse_by_target: dict[str, dict[str, float]]  # per condition: {"30": angle RMSE (deg), ...}
     problems: list[str] = field(default_factory=list)
+    calibration: list[dict[str, Any]] = field(default_factory=list)  # each G/A fit of the session, as archived
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -96,6 +97,7 @@ class SessionResult:
             "participant": self.participant, "complete": self.complete, "note": self.note,
             "n_trials": len(self.trials), "condition_metrics": _json_safe(self.condition_metrics),
             "angle_rmse_deg_by_target": _json_safe(self.rmse_by_target), "problems": list(self.problems),
+            "calibration": _json_safe(self.calibration),
         }  # fmt: skip
 
 
@@ -425,8 +427,23 @@ def analyse_archive(archive: Archive) -> SessionResult:
         session=session_id, path=archive.path, protocol=protocol, kind=kind, participant=participant,
         complete=archive.complete, note=archive.note, trials=trials,
         condition_metrics=condition_metrics(trials, kind), rmse_by_target=_rmse_by_target(target_traces),
-        problems=problems,
+        problems=problems, calibration=calibration_summaries(archive.events),
     )  # fmt: skip
+
+
+CALIBRATION_KEYS = ("model", "ok", "accepted", "decision", "rmse_n", "max_abs_residual_n", "mean_hysteresis_n",
+                    "min_denominator", "cycles_found", "problems")  # fmt: skip
+
+
+def calibration_summaries(events: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The G/A calibration fits the session archived (`calibration_fit` events), reduced to their checks:
+    rmse_n, max_abs_residual_n (N), whether the fit was ok and accepted, and the problems found."""
+    out = []
+    for ev in events:
+        if ev.get("type") == "calibration_fit":
+            d = ev.get("detail") or {}
+            out.append({"trial_index": ev.get("trial_index"), **{k: d[k] for k in CALIBRATION_KEYS if k in d}})
+    return out
 
 
 _TRIAL_FIELDS = ("index", "block", "condition", "kind", "controller", "reference", "start_s", "duration_s",

@@ -2,7 +2,7 @@
 
 The JSON (stable; see README "analysis"):
     {"sessions": [{"session", "path", "protocol", "kind", "participant", "complete", "note", "n_trials",
-                   "condition_metrics", "angle_rmse_deg_by_target", "problems"}],
+                   "condition_metrics", "angle_rmse_deg_by_target", "problems", "calibration"}],
      "trials": [{"session", "index", "protocol", "condition", "kind", "metrics": {...}, "status", "params"}],
      "summary": {CONDITION: {METRIC: {"mean", "sd", "n", "n_missing"}}}}
 """
@@ -52,6 +52,9 @@ def _print_text(results: list[SessionResult], summary: dict[str, dict[str, Stat]
             body = ", ".join(f"{k} {_fmt(v)}" for k, v in shown.items()) or "(no metrics for this kind)"
             status = "" if t.status == "completed" else f" [{t.status}]"
             print(f"  #{t.index:<3} {t.kind:<10} {str(t.condition):<10} {level:<18} {body}{status}")
+        for c in r.calibration:
+            print(f"  G/A calibration fit: rmse {_fmt(c.get('rmse_n'))} N, max residual {_fmt(c.get('max_abs_residual_n'))} N, "
+                  f"{'accepted' if c.get('accepted') else 'not accepted'}" + (f" ({c['decision']})" if c.get("decision") else ""))
         for cond, cm in r.condition_metrics.items():
             print(f"  {cond}: " + ", ".join(f"{k} {_fmt(v)}" for k, v in cm.items()))
     if summary:

@@ -46,6 +46,7 @@ class SyntheticSession:
     gap_s: float = 0.5
     pre_force_n: float = 5.0
     extra_metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    extra_events: list[tuple[str, dict[str, Any]]] = field(default_factory=list)  # (type, detail) after session_start
 
 
 def _schema(title: str) -> bytes:
@@ -91,6 +92,8 @@ def write_session(path: Path, s: SyntheticSession) -> Path:
             seq += 1
 
         event(t_us, "session_start", -1, {})
+        for typ, detail in s.extra_events:
+            event(t_us, typ, -1, detail)
         start_s = 0.0
         for i, tr in enumerate(s.trials):
             for _ in range(int(s.gap_s * RATE_HZ)):  # between trials: pretension

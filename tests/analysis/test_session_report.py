@@ -126,3 +126,14 @@ def test_a_session_of_another_kind_says_what_is_measured(tmp_path: Path) -> None
     res = analyse_file(p)
     assert res.trials[0].metrics == {}
     assert "holds only friction_speed trials" in res.problems[0] and "analyze measures step" in res.problems[0]
+
+
+def test_calibration_fits_are_reported_with_their_checks(tmp_path: Path) -> None:
+    from synthetic_sessions import SyntheticSession, mjt_trial, write_session
+
+    fit = {"model": "ga_fitted_six_parameter", "ok": True, "accepted": True, "rmse_n": 2.5, "max_abs_residual_n": 6.0,
+           "params": {"a1": 1.0}, "bins": {"angle_deg": [1, 2]}}  # fmt: skip
+    s = SyntheticSession("suit-study", "suit", "P", [mjt_trial("DF", 30.0, 1.0)], extra_events=[("calibration_fit", fit)])
+    res = analyse_file(write_session(tmp_path / "c.mcap", s))
+    assert res.calibration == [{"trial_index": -1, "model": "ga_fitted_six_parameter", "ok": True, "accepted": True,
+                                "rmse_n": 2.5, "max_abs_residual_n": 6.0}]  # fmt: skip
