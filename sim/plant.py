@@ -110,7 +110,8 @@ Parameters (index constants PL_*; values are `plant_params` defaults)
 | F_s_min, F_s_max | 4, 10 | N | estimate: break-away of the friction-id weight ~20 N at the motor (study), 2.5x spread (study) |
 | m_w, f_p | 0.5 kg, 0.3 N | - | study / estimate |
 | pendulum: J, tau_g, b_j, tau_c | 0.55 kg m^2, 11 N m, 0.02 N m s, 0.05 N m | - | estimate (needs ~115 N at 90 deg) |
-| arm b_j, tau_c | 0, 0 (the participant model holds the passive shoulder) | - | - |
+| arm b_j | 0 (the participant model holds the passive shoulder's damping) | N m s | - |
+| arm tau_c | 0.3 | N m | estimate: Coulomb-like passive resistance of capsule and soft tissue; part of the calibration sweep's hysteresis |
 | geometry a, b, phi | from RigConfig.ga_model.geometry | m, m, rad | config |
 """
 from __future__ import annotations
@@ -306,7 +307,7 @@ def plant_params(
     p[PL_J] = limb_inertia_kg_m2
     p[PL_TAU_G] = limb_gravity_torque_nm
     p[PL_B_J] = 0.02 if ee == EE_PENDULUM else 0.0
-    p[PL_TAU_C] = 0.05 if ee == EE_PENDULUM else 0.0
+    p[PL_TAU_C] = {EE_PENDULUM: 0.05, EE_SUIT: 0.3}.get(ee, 0.0)
     p[PL_A], p[PL_B], p[PL_PHI] = geometry
     p[PL_EXP_I] = math.exp(-dt_s / p[PL_TAU_I])
     p[PL_D0] = cable_distance_m(0.0, p[PL_A], p[PL_B], p[PL_PHI])
