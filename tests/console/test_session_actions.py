@@ -191,3 +191,40 @@ def test_participant_info_is_validated_with_field_names() -> None:
     p = ParticipantInfo("P01", number=3, phi_deg=30.0)
     assert ParticipantInfo.from_metadata(p.to_metadata()) == p
     assert p.geometry().phi_rad == pytest.approx(np.radians(30.0))
+
+
+def test_gains_changes_are_archived_and_applied(out_dir: Path) -> None:
+    from rig.config import ControllerGains
+
+    s = _session(out_dir)
+    gains = ControllerGains(p=0.5, i=5.0)
+    _on(s, lambda ev: _start(ev, 2), lambda: s.set_gains("DF", gains, "operator"))
+    assert s.run() is SessionState.finished, s.error
+    arc = read_archive(s.archive_path)
+    action = next(e for e in arc.events if e["type"] == "operator_action")
+    assert action["detail"]["action"] == "set_gains" and action["detail"]["value"]["p"] == 0.5
+    assert arc.configs[-1]["config"]["gains"]["i"] == 5.0 and arc.configs[0]["config"]["gains"] is None
+
+
+def test_resume_carries_an_accepted_calibration_into_the_next_part(out_dir: Path) -> None:
+    first = _session(out_dir, protocol="familiarization", condition=None)
+    _on(first, lambda ev: _start(ev, 2), lambda: first.abort("operator"))
+    assert first.run() is SessionState.aborted
+    arc1 = read_archive(first.archive_path)
+    fit = [e["detail"] for e in arc1.events if e["type"] == "calibration_fit"][-1]
+    expanded = load_protocol("familiarization").expand(participant_number=1, seed=5)
+    second = Session(expanded, SimRig(seed=6, chunk_s=0.25), ParticipantInfo("P05"), out_dir, realtime=False,
+                     auto_accept_calibration=True, resume_from=first.archive_path)  # fmt: skip
+    assert second.start_trial_index == 2
+    assert second.run() is SessionState.finished, second.error
+    arc2 = read_archive(second.archive_path)
+    assert trial_statuses(arc2) == {i: "completed" for i in range(2, 7)}
+    assert arc2.metadata["session"]["session_id"] == arc1.metadata["session"]["session_id"]
+    kinds = {c["config"]["ga_model"]["kind"] for c in arc2.configs}
+    if fit["accepted"]:
+        assert kinds == {"fitted"}
+        carried = [e["detail"] for e in arc2.events if e["type"] == "calibration_fit"]
+        assert carried and carried[0]["decision"].startswith("carried over")
+        assert "calibration-fit.json" in arc2.attachments
+    else:
+        assert kinds == {"geometric"}
