@@ -126,22 +126,43 @@ class TrialSpan:
 
 
 def trial_spans(archive: Archive) -> list[TrialSpan]:
-    """Trials from the `/events` trial_start / trial_end pairs, in order.
+    """One span per trial, from the `/events` trial_start / trial_end pairs, in time order.
 
-    A trial whose end is missing (the archive stops inside it) ends at the last
+    A trial interrupted by a pause or an e-stop runs again as attempt 2, 3, ...
+    (`console/ARCHIVE.md`): the span is the attempt that completed, else the last
+    one. Its status is the trial's last `trial_end` (a trial skipped while paused
+    ends twice). The window is the attempt's own `[t_start_us, t_end_us)` from the
+    trial_start detail when given (the setpoints' time base), cut at its trial_end.
+    An attempt whose end is missing (the archive stops inside it) ends at the last
     telemetry sample, with status "truncated"."""
-    starts: dict[int, tuple[int, dict[str, Any]]] = {}
-    spans: list[TrialSpan] = []
+    open_: dict[int, tuple[int, dict[str, Any]]] = {}
+    attempts: dict[int, list[TrialSpan]] = {}
+    final_status: dict[int, str] = {}
     last_us = int(archive.telemetry["t_us"][-1]) if archive.telemetry["t_us"].size else 0
     for ev in archive.events:
         kind, idx = ev.get("type"), ev.get("trial_index")
-        if kind == "trial_start" and isinstance(idx, int):
-            starts[idx] = (int(ev["t_us"]), dict(ev.get("detail") or {}))
-        elif kind == "trial_end" and idx in starts:
-            t0, detail = starts.pop(idx)
-            spans.append(TrialSpan(idx, detail, t0, int(ev["t_us"]), str((ev.get("detail") or {}).get("status", "completed"))))
-    for idx, (t0, detail) in starts.items():
-        spans.append(TrialSpan(idx, detail, t0, max(t0, last_us), "truncated"))
+        if not isinstance(idx, int):
+            continue
+        if kind == "trial_start":
+            detail = dict(ev.get("detail") or {})
+            open_[idx] = (int(detail.get("t_start_us", ev["t_us"])), detail)
+        elif kind == "trial_end":
+            status = str((ev.get("detail") or {}).get("status", "completed"))
+            final_status[idx] = status
+            if idx in open_:
+                t0, detail = open_.pop(idx)
+                end_us = int(ev["t_us"])
+                if isinstance(detail.get("t_end_us"), int):
+                    end_us = min(end_us, int(detail["t_end_us"]))
+                attempts.setdefault(idx, []).append(TrialSpan(idx, detail, t0, max(t0, end_us), status))
+    for idx, (t0, detail) in open_.items():
+        attempts.setdefault(idx, []).append(TrialSpan(idx, detail, t0, max(t0, last_us), "truncated"))
+        final_status[idx] = "truncated"
+    spans = []
+    for idx, tries in attempts.items():
+        done = [a for a in tries if a.status == "completed"]
+        chosen = done[-1] if done else tries[-1]
+        spans.append(TrialSpan(idx, chosen.detail, chosen.start_us, chosen.end_us, final_status.get(idx, chosen.status)))
     return sorted(spans, key=lambda s: (s.start_us, s.index))
 
 

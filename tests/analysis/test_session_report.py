@@ -137,3 +137,27 @@ def test_calibration_fits_are_reported_with_their_checks(tmp_path: Path) -> None
     res = analyse_file(write_session(tmp_path / "c.mcap", s))
     assert res.calibration == [{"trial_index": -1, "model": "ga_fitted_six_parameter", "ok": True, "accepted": True,
                                 "rmse_n": 2.5, "max_abs_residual_n": 6.0}]  # fmt: skip
+
+
+def test_an_interrupted_trial_is_measured_on_the_attempt_that_completed(tmp_path: Path) -> None:
+    """Attempt 1 is aborted by a pause half-way (samples keep the trial's index), attempt 2 completes."""
+    from synthetic_sessions import SyntheticSession, mjt_trial, write_session
+
+    from analysis.archive import read_archive
+    from analysis.session_report import analyse_archive, trial_spans
+
+    good = mjt_trial("DF", 60.0, 1.0)
+    bad = mjt_trial("DF", 60.0, 10.0)
+    bad.status = "aborted"
+    arc = read_archive(write_session(tmp_path / "a.mcap", SyntheticSession("mjt", "suit", "P", [bad, good])))
+    # make the two archived trials two attempts of one trial index 0
+    for ev in arc.events:
+        if ev.get("trial_index") == 1:
+            ev["trial_index"] = 0
+    arc.telemetry["trial_index"][arc.telemetry["trial_index"] == 1] = 0
+    arc.reference["trial_index"][arc.reference["trial_index"] == 1] = 0
+    spans = trial_spans(arc)
+    assert len(spans) == 1 and spans[0].status == "completed"
+    res = analyse_archive(arc)
+    assert len(res.trials) == 1
+    assert res.trials[0].metrics["angle_rmse_deg"] < 1.0  # the 1-deg attempt, not the 10-deg one
