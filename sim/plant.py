@@ -427,138 +427,181 @@ def _coulomb_velocity(v: float, impulse_free: float, impulse_friction_max: float
 
 
 @numba.njit(cache=True)
-def plant_substep(p: np.ndarray, x: np.ndarray, mode: int, command: float, tau_h: float, u_stick: float,
-                  exact_geometry: bool = True) -> None:
-    """Advance the plant state x by one sub-step dt (module docstring).
+def plant_advance(p: np.ndarray, x: np.ndarray, n_steps: int, mode: int, command: float, tau_h: float,
+                  u_stick: float) -> None:
+    """Advance the plant state x by n_steps sub-steps of dt with a constant command
+    (module docstring). Parameters and state live in locals for the loop (the
+    arrays may alias as far as the compiler knows), written back at the end.
 
-    exact_geometry False: the joint's cable end moves by l(theta) dtheta with the
-    moment arm of the last exact step (the kernel recomputes it once per control
-    period; within 1 ms the error is O(dtheta^2), micrometres).
+    Within the call the joint's cable end moves by l(theta) dtheta with the moment
+    arm of the call's start; geometry is exact again after the last step (the
+    kernel calls once per control period: the error is O(dtheta^2), micrometres).
     """
     dt = p[PL_DT]
     m = p[PL_MASS_KG]
     k_f = p[PL_K_F_N_A]
     k1 = p[PL_K1]
-    k2 = p[PL_K2]
-    k2q = p[PL_K2Q]
     tethered = p[PL_TETHERED] != 0.0
-    if not tethered:
-        k2 = 0.0
-        k2q = 0.0
-    ee = int(p[PL_EE])
-
-    joint = ee == EE_PENDULUM or ee == EE_SUIT
-    x_e_old = x[X_XE]  # kept up to date for every end effector
-    xe = x_e_old
-    t1 = x[X_T1]
-    t2 = x[X_T2]
-
-    # ---- amplifier
-    vm = x[X_VM]
-    if mode == MODE_CURRENT:
-        i_cmd = command / k_f
-    elif mode == MODE_SPEED:
-        ev = command - vm
-        i_cmd = p[PL_KPV] * ev + p[PL_KIV] * x[X_VINT]
-        if abs(i_cmd) < p[PL_I_MAX] or i_cmd * ev < 0.0:
-            x[X_VINT] += ev * dt
-    else:
-        i_cmd = 0.0
-        x[X_VINT] = 0.0
-    i_hi = p[PL_I_MAX]
-    i_lo = -p[PL_I_MAX]
-    back_emf = p[PL_K_E_V_S_M] * vm
-    v_hi = (p[PL_V_SUPPLY] - back_emf) / p[PL_R_OHM]
-    v_lo = (-p[PL_V_SUPPLY] - back_emf) / p[PL_R_OHM]
-    if v_hi < i_hi:
-        i_hi = v_hi
-    if v_lo > i_lo:
-        i_lo = v_lo
-    sat = 0.0
-    if mode != MODE_DISABLED:
-        if i_cmd > i_hi:
-            i_cmd = i_hi
-            sat = 1.0
-        elif i_cmd < i_lo:
-            i_cmd = i_lo
-            sat = 1.0
-    x[X_SAT] = sat
-    x[X_I] = i_cmd + (x[X_I] - i_cmd) * p[PL_EXP_I]
-    f_m = k_f * x[X_I]
-
-    # ---- motor mass (Coulomb gear loss with exact sticking)
-    f_g = p[PL_F0_N] + (1.0 - p[PL_ETA]) * max(abs(f_m), t1)
-    v_new, _ = _coulomb_velocity(vm, dt / m * (f_m - t1 - p[PL_B_M] * vm), dt / m * f_g)
-    x[X_VM] = v_new
-    x[X_XM] += v_new * dt
-
-    # ---- end effector
-    if ee == EE_WEIGHT:
-        mw = p[PL_W_MASS]
-        v_e, _ = _coulomb_velocity(x[X_VE], dt / mw * (t2 - mw * G_M_S2), dt / mw * p[PL_W_FRICTION])
-        xe_new = x[X_XE] + v_e * dt
-        if xe_new <= 0.0:  # the floor
-            xe_new = 0.0
-            if v_e < 0.0:
-                v_e = 0.0
-        x[X_VE] = v_e
-        x[X_XE] = xe_new
-    elif joint:
-        th = x[X_TH]
-        torque = t2 * x[X_ARM] + tau_h - p[PL_TAU_G] * math.sin(th) - p[PL_B_J] * x[X_OM]
-        om, _ = _coulomb_velocity(x[X_OM], dt / p[PL_J] * torque, dt / p[PL_J] * p[PL_TAU_C])
-        x[X_OM] = om
-        x[X_TH] = th + om * dt
-        if exact_geometry:
-            xe, x[X_ARM], x[X_SIN_TH] = _joint_cable(p, x[X_TH])
-        else:
-            xe = x_e_old + x[X_ARM] * om * dt  # dx_e = l dtheta; exact again at the end of the tick
-        x[X_XE] = xe
-
-    # ---- capstan node (massless, backward Euler); the end segment's damper c_2
-    # (suit and tissue) enters the balance through the stretch rate (s - s_old)/dt
-    x_old = x[X_XN]
-    xm = x[X_XM]
+    k2 = p[PL_K2] if tethered else 0.0
+    k2q = p[PL_K2Q] if tethered else 0.0
     c2_dt = p[PL_C2] / dt if tethered else 0.0
-    s_old = x_old - x_e_old
     k_eff = k2 + c2_dt
-    c0 = c2_dt * s_old if s_old > 0.0 else 0.0
+    ee = int(p[PL_EE])
+    joint = ee == EE_PENDULUM or ee == EE_SUIT
+    kpv = p[PL_KPV]
+    kiv = p[PL_KIV]
+    i_max = p[PL_I_MAX]
+    k_e = p[PL_K_E_V_S_M]
+    v_supply = p[PL_V_SUPPLY]
+    inv_r = 1.0 / p[PL_R_OHM]
+    exp_i = p[PL_EXP_I]
+    f0 = p[PL_F0_N]
+    loss = 1.0 - p[PL_ETA]
+    b_m = p[PL_B_M]
+    dt_m = dt / m
+    mw = p[PL_W_MASS]
+    w_friction = p[PL_W_FRICTION]
+    dt_j = dt / p[PL_J]
+    tau_g = p[PL_TAU_G]
+    b_j = p[PL_B_J]
+    tau_c = p[PL_TAU_C]
     e_cap = p[PL_E_CAPSTAN]
+    inv_e = 1.0 / e_cap
     f_c = p[PL_F_C]
     c_dt = p[PL_C_VISC] / dt
-    x_new = x_old
-    if x[X_STUCK] == 0.0:
-        d = x[X_SLIDE_DIR]
-        if d > 0.0:
-            x_new = solve_sliding_node(x_old, xm, xe, k1, k_eff, k2q, c0, e_cap, f_c, c_dt)
+    e_s = p[PL_E_STATIC]
+    fs_min = p[PL_FS_MIN]
+    fs_span = p[PL_FS_MAX] - p[PL_FS_MIN]
+
+    xm = x[X_XM]
+    vm = x[X_VM]
+    cur = x[X_I]
+    vint = x[X_VINT]
+    xn = x[X_XN]
+    stuck = x[X_STUCK] != 0.0
+    slide_dir = x[X_SLIDE_DIR]
+    f_s = x[X_FS]
+    xe = x[X_XE]  # kept up to date for every end effector
+    ve = x[X_VE]
+    th = x[X_TH]
+    om = x[X_OM]
+    arm = x[X_ARM]
+    t1 = x[X_T1]
+    t2 = x[X_T2]
+    sat = 0.0
+
+    for _ in range(n_steps):
+        x_e_old = xe
+        # ---- amplifier
+        if mode == MODE_CURRENT:
+            i_cmd = command / k_f
+        elif mode == MODE_SPEED:
+            ev = command - vm
+            i_cmd = kpv * ev + kiv * vint
+            if abs(i_cmd) < i_max or i_cmd * ev < 0.0:
+                vint += ev * dt
         else:
-            x_new = solve_sliding_node(x_old, xm, xe, k1, k_eff, k2q, c0, 1.0 / e_cap, -f_c / e_cap, c_dt / e_cap)
-        if (x_new - x_old) * d <= 0.0:
-            x_new = x_old
-            x[X_STUCK] = 1.0
-            x[X_FS] = p[PL_FS_MIN] + (p[PL_FS_MAX] - p[PL_FS_MIN]) * u_stick
-    if x[X_STUCK] != 0.0:
-        t1s = k1 * (xm - x_old) if xm > x_old else 0.0
-        t2s = end_segment_tension_n(x_old - xe, k_eff, k2q, c0)
-        e_s = p[PL_E_STATIC]
-        f_s = x[X_FS]
-        if t1s > e_s * t2s + f_s:
-            x_new = solve_sliding_node(x_old, xm, xe, k1, k_eff, k2q, c0, e_cap, f_c, c_dt)
-            if x_new > x_old:
-                x[X_STUCK] = 0.0
-                x[X_SLIDE_DIR] = 1.0
+            i_cmd = 0.0
+            vint = 0.0
+        back_emf = k_e * vm
+        i_hi = min(i_max, (v_supply - back_emf) * inv_r)
+        i_lo = max(-i_max, (-v_supply - back_emf) * inv_r)
+        sat = 0.0
+        if mode != MODE_DISABLED:
+            if i_cmd > i_hi:
+                i_cmd = i_hi
+                sat = 1.0
+            elif i_cmd < i_lo:
+                i_cmd = i_lo
+                sat = 1.0
+        cur = i_cmd + (cur - i_cmd) * exp_i
+        f_m = k_f * cur
+
+        # ---- motor mass (Coulomb gear loss with exact sticking)
+        f_g = f0 + loss * max(abs(f_m), t1)
+        vm, _ = _coulomb_velocity(vm, dt_m * (f_m - t1 - b_m * vm), dt_m * f_g)
+        xm += vm * dt
+
+        # ---- end effector
+        if ee == EE_WEIGHT:
+            ve, _ = _coulomb_velocity(ve, dt / mw * (t2 - mw * G_M_S2), dt / mw * w_friction)
+            xe += ve * dt
+            if xe <= 0.0:  # the floor
+                xe = 0.0
+                if ve < 0.0:
+                    ve = 0.0
+        elif joint:
+            torque = t2 * arm + tau_h - tau_g * math.sin(th) - b_j * om
+            om, _ = _coulomb_velocity(om, dt_j * torque, dt_j * tau_c)
+            th += om * dt
+            xe += arm * om * dt  # dx_e = l dtheta
+
+        # ---- capstan node (massless, backward Euler); the end segment's damper c_2
+        # (suit and tissue) enters the balance through the stretch rate (s - s_old)/dt
+        x_old = xn
+        s_old = x_old - x_e_old
+        c0 = c2_dt * s_old if s_old > 0.0 else 0.0
+        x_new = x_old
+        if not stuck:
+            if slide_dir > 0.0:
+                x_new = solve_sliding_node(x_old, xm, xe, k1, k_eff, k2q, c0, e_cap, f_c, c_dt)
             else:
+                x_new = solve_sliding_node(x_old, xm, xe, k1, k_eff, k2q, c0, inv_e, -f_c * inv_e, c_dt * inv_e)
+            if (x_new - x_old) * slide_dir <= 0.0:
                 x_new = x_old
-        elif t2s > e_s * t1s + f_s:
-            x_new = solve_sliding_node(x_old, xm, xe, k1, k_eff, k2q, c0, 1.0 / e_cap, -f_c / e_cap, c_dt / e_cap)
-            if x_new < x_old:
-                x[X_STUCK] = 0.0
-                x[X_SLIDE_DIR] = -1.0
-            else:
-                x_new = x_old
-    x[X_XN] = x_new
-    x[X_T1] = k1 * (xm - x_new) if xm > x_new else 0.0
-    x[X_T2] = end_segment_tension_n(x_new - xe, k_eff, k2q, c0)
+                stuck = True
+                f_s = fs_min + fs_span * u_stick
+        if stuck:
+            t1s = k1 * (xm - x_old) if xm > x_old else 0.0
+            t2s = end_segment_tension_n(x_old - xe, k_eff, k2q, c0)
+            if t1s > e_s * t2s + f_s:
+                x_new = solve_sliding_node(x_old, xm, xe, k1, k_eff, k2q, c0, e_cap, f_c, c_dt)
+                if x_new > x_old:
+                    stuck = False
+                    slide_dir = 1.0
+                else:
+                    x_new = x_old
+            elif t2s > e_s * t1s + f_s:
+                x_new = solve_sliding_node(x_old, xm, xe, k1, k_eff, k2q, c0, inv_e, -f_c * inv_e, c_dt * inv_e)
+                if x_new < x_old:
+                    stuck = False
+                    slide_dir = -1.0
+                else:
+                    x_new = x_old
+        xn = x_new
+        t1 = k1 * (xm - xn) if xm > xn else 0.0
+        t2 = end_segment_tension_n(xn - xe, k_eff, k2q, c0)
+
+    if joint:
+        # exact geometry again (a micrometre-sized correction of the end); the
+        # tension follows it elastically
+        xe_lin = xe
+        xe, arm, x[X_SIN_TH] = _joint_cable(p, th)
+        if t2 > 0.0:
+            t2 += end_tension_n(xn - xe, k2, k2q) - end_tension_n(xn - xe_lin, k2, k2q)
+            if t2 < 0.0 or xn <= xe:
+                t2 = 0.0
+    x[X_XM] = xm
+    x[X_VM] = vm
+    x[X_I] = cur
+    x[X_VINT] = vint
+    x[X_XN] = xn
+    x[X_STUCK] = 1.0 if stuck else 0.0
+    x[X_SLIDE_DIR] = slide_dir
+    x[X_FS] = f_s
+    x[X_XE] = xe
+    x[X_VE] = ve
+    x[X_TH] = th
+    x[X_OM] = om
+    x[X_ARM] = arm
+    x[X_T1] = t1
+    x[X_T2] = t2
+    x[X_SAT] = sat
+
+
+def plant_substep(p: np.ndarray, x: np.ndarray, mode: int, command: float, tau_h: float, u_stick: float) -> None:
+    """Advance the plant state x by one sub-step dt (`plant_advance` with n_steps = 1)."""
+    plant_advance(p, x, 1, mode, command, tau_h, u_stick)
 
 
 def initial_plant_state(p: np.ndarray, tension_n: float = 5.0, angle_rad: float = 0.0) -> np.ndarray:
@@ -723,8 +766,7 @@ def run_chunk(
         applied_mode = int(plant_x[X_MODE])
         applied_cmd = plant_x[X_CMD]
         u_stick = noise[k, NZ_STICK]
-        for j in range(n_sub):
-            plant_substep(plant_p, plant_x, applied_mode, applied_cmd, tau_h, u_stick, j == n_sub - 1)
+        plant_advance(plant_p, plant_x, n_sub, applied_mode, applied_cmd, tau_h, u_stick)
         plant_x[X_MODE] = mode
         plant_x[X_CMD] = command
         clock[K_TICK] = tick + 1
