@@ -216,6 +216,7 @@ class StepMetrics:
 
     rise_time_s: float | None
     rise_status: str
+    delay_s: float | None  # onset to 10 % (dead time); None if never reached
     settling_time_s: float | None
     settling_status: str
     overshoot_pct: float
@@ -243,6 +244,7 @@ def step_metrics(t_s: np.ndarray, y: np.ndarray, onset_s: float, target: float, 
     (so a negative step works too). All times are from `onset_s` to the end of `t_s`.
     - rise time = t(u first >= 0.9) - t(u first >= 0.1), linear interpolation between samples;
       None with "did not reach 90 %" (or 10 %) when u never gets there.
+    - delay = t(u first >= 0.1), the dead time from the onset (None if never).
     - settling time = the time after which |u - 1| <= band until the end of the window;
       None with "did not settle" when u is outside the band at the end or has been
       inside for less than `min_settled_s` (the default band is +-5 %).
@@ -260,7 +262,7 @@ def step_metrics(t_s: np.ndarray, y: np.ndarray, onset_s: float, target: float, 
     t = t_s[post] - onset_s
     u = (y[post] - baseline) / step
     if t.size == 0:
-        return StepMetrics(None, DID_NOT_REACH_10, None, DID_NOT_SETTLE, 0.0, baseline, target)
+        return StepMetrics(None, DID_NOT_REACH_10, None, None, DID_NOT_SETTLE, 0.0, baseline, target)
     t10 = _first_crossing_s(t, u, 0.1)
     t90 = _first_crossing_s(t, u, 0.9)
     if t10 is None:
@@ -283,7 +285,7 @@ def step_metrics(t_s: np.ndarray, y: np.ndarray, onset_s: float, target: float, 
         if t[-1] - settle < min_settled_s:
             settle, settle_status = None, DID_NOT_SETTLE
     overshoot = 100.0 * max(0.0, float(np.max(u)) - 1.0)
-    return StepMetrics(rise, rise_status, settle, settle_status, overshoot, baseline, target)
+    return StepMetrics(rise, rise_status, t10, settle, settle_status, overshoot, baseline, target)
 
 
 # --- smoothness -----------------------------------------------------------------------------------------------

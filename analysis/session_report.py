@@ -8,7 +8,7 @@ resampled to 200 Hz and low-passed at 10 Hz (`analysis.signals`) before any
 metric (`analysis.metrics`); references are resampled without filtering.
 
 What is measured per kind (metric names carry their unit):
-- step (bench): rise_time_s, settling_time_s, overshoot_pct (+ *_status strings)
+- step (bench): rise_time_s, settling_time_s, overshoot_pct (+ *_status strings), delay_s (onset to 10 %)
 - ramp (bench): ramp_rmse_n
 - force_sine (bench): gain_db, phase_deg, force_error_neg_pct, force_error_pos_pct, lag_s
 - pendulum: angle_rmse_deg, force_rmse_n
@@ -211,7 +211,7 @@ def _step(data: _TrialData, params: Mapping[str, Any], pre_force_n: np.ndarray) 
         return {"rise_time_s": None, "rise_status": "no data", "amplitude_n": amplitude_n}, {}
     s = m.step_metrics(t[keep], y[keep], onset_s, amplitude_n, baseline=baseline)
     out = {
-        "amplitude_n": amplitude_n, "rise_time_s": s.rise_time_s, "rise_status": s.rise_status,
+        "amplitude_n": amplitude_n, "rise_time_s": s.rise_time_s, "rise_status": s.rise_status, "delay_s": s.delay_s,
         "settling_time_s": s.settling_time_s, "settling_status": s.settling_status,
         "overshoot_pct": s.overshoot_pct, "baseline_n": s.baseline,
     }  # fmt: skip

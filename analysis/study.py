@@ -35,7 +35,7 @@ METRIC_NAMES = (
     "overshoot_pct", "ramp_rmse_n", "gain_db", "phase_deg", "force_bandwidth_hz", "angle_bandwidth_hz",
     "force_error_neg_pct", "force_error_pos_pct", "lag_s",
 )  # fmt: skip
-EXTRA_METRICS = ("angle_gain_db", "angle_phase_deg", "force_gain_db", "force_phase_deg")
+EXTRA_METRICS = ("angle_gain_db", "angle_phase_deg", "force_gain_db", "force_phase_deg", "delay_s")
 SESSION_METRICS = ("force_bandwidth_hz", "angle_bandwidth_hz", "force_rise_3db_hz", "force_drop_3db_hz")
 TRIAL_METRICS = tuple(n for n in METRIC_NAMES if n not in SESSION_METRICS) + EXTRA_METRICS
 
@@ -254,7 +254,7 @@ def _grouped_table(name: str, title: str, level: str | None, names: Sequence[str
     return Table(name, title, cols, rows)
 
 
-STEP_METRICS = ("rise_time_s", "settling_time_s", "overshoot_pct")
+STEP_METRICS = ("rise_time_s", "settling_time_s", "overshoot_pct", "delay_s")
 SUIT_TRACKING = ("angle_rmse_deg", "force_rmse_n", "sparc_angle", "sparc_force")
 SUIT_FREQUENCY = ("angle_gain_db", "angle_phase_deg", "force_gain_db", "force_phase_deg",
                   "force_error_neg_pct", "force_error_pos_pct", "lag_s", "angle_rmse_deg", "force_rmse_n")  # fmt: skip

@@ -37,6 +37,7 @@ def test_first_order_step_rise_settling_no_overshoot(tau_s: float) -> None:
     assert s.settling_time_s == pytest.approx(tau_s * np.log(1 / m.SETTLING_BAND), rel=1e-3, abs=2e-4)
     assert s.overshoot_pct == pytest.approx(0.0, abs=1e-9)
     assert s.baseline == pytest.approx(5.0)
+    assert s.delay_s == pytest.approx(tau_s * np.log(1 / 0.9), rel=1e-3, abs=2e-4)
 
 
 def test_negative_step_is_measured_the_same_way() -> None:
