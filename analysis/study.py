@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from analysis.archive import ArchiveError
-from analysis.session_report import SessionResult, TrialResult, analyse_file
+from analysis.session_report import SessionResult, TrialResult, analyse_file, condition_metrics
 
 # The metrics of `exoconsole analyze` (stable names, unit in the name).
 METRIC_NAMES = (
@@ -86,7 +86,42 @@ def analyse_files(paths: Sequence[Path], workers: int | None = None) -> tuple[li
             outs = list(pool.map(_analyse_one, paths))
     else:
         outs = [_analyse_one(p) for p in paths]
-    return [o for o in outs if isinstance(o, SessionResult)], [o for o in outs if isinstance(o, str)]
+    return merge_parts([o for o in outs if isinstance(o, SessionResult)]), [o for o in outs if isinstance(o, str)]
+
+
+def merge_parts(results: Sequence[SessionResult]) -> list[SessionResult]:
+    """Join the parts of resumed sessions (same session_id) into one result, in part order.
+
+    A trial index that appears in several parts keeps its last completed run. The
+    per-condition bandwidths are recomputed over the joined sine sweep; the per-target
+    RMSE of the later part replaces the earlier one's for a condition both hold."""
+    by_id: dict[str, list[SessionResult]] = {}
+    for r in results:
+        by_id.setdefault(r.session, []).append(r)
+    out: list[SessionResult] = []
+    for parts in by_id.values():
+        if len(parts) == 1:
+            out.append(parts[0])
+            continue
+        parts = sorted(parts, key=lambda r: r.path.name)
+        trials: dict[int, TrialResult] = {}
+        for r in parts:
+            for t in r.trials:
+                if t.index not in trials or t.status == "completed" or trials[t.index].status != "completed":
+                    trials[t.index] = t
+        joined = sorted(trials.values(), key=lambda t: t.index)
+        first = parts[0]
+        rmse: dict[str, dict[str, float]] = {}
+        for r in parts:
+            rmse.update(r.rmse_by_target)
+        out.append(SessionResult(
+            session=first.session, path=first.path, protocol=first.protocol, kind=first.kind,
+            participant=first.participant, complete=all(r.complete for r in parts),
+            note="; ".join(f"{r.path.name}: {r.note}" for r in parts), trials=joined,
+            condition_metrics=condition_metrics(joined, first.kind), rmse_by_target=rmse,
+            problems=[p for r in parts for p in r.problems], calibration=[c for r in parts for c in r.calibration],
+        ))  # fmt: skip
+    return out
 
 
 # Trials that ended early on a fault or an abort keep their metrics in the trial list but are not
@@ -134,21 +169,24 @@ def grouped(results: Sequence[SessionResult], kinds: Sequence[str], metric_names
             by: str | None = None, over: str = "participants") -> dict[tuple[str, float | None], dict[str, Stat]]:
     """Mean +- SD per (condition, level of `by`) of trial metrics of the given kinds.
 
-    over="participants": each session's trials are averaged first, then mean +- SD
-    across sessions (n = participants). over="repetitions": all trials pooled
+    over="participants": each participant's trials (over all their sessions and parts)
+    are averaged first, then mean +- SD across participants (n = participants). over="repetitions": all trials pooled
     (n = repetitions). A trial whose metric is None is counted missing.
     `by` names a trial parameter or a metric taken as a level, e.g. "amplitude_n",
     "target_deg", "frequency_hz"; None groups by condition only.
     """
     per: dict[tuple[str, float | None], dict[str, list[list[Any]]]] = {}
-    for si, res in enumerate(results):
+    # one list per participant: every session and part of a person counts once
+    people = {p: i for i, p in enumerate(dict.fromkeys(r.participant or r.session for r in results))}
+    for res in results:
+        si = people[res.participant or res.session]
         for tr in res.trials:
             if tr.kind not in kinds or not _summarised(tr):
                 continue
             level = None if by is None else _level(tr.metrics.get(by, tr.params.get(by)))
             cell = per.setdefault((tr.condition, level), {})
             for name in metric_names:
-                lists = cell.setdefault(name, [[] for _ in results])
+                lists = cell.setdefault(name, [[] for _ in people])
                 lists[si].append(tr.metrics.get(name))
     out: dict[tuple[str, float | None], dict[str, Stat]] = {}
     for key in sorted(per, key=lambda k: (k[0], -1.0 if k[1] is None else k[1])):

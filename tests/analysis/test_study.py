@@ -47,3 +47,17 @@ def test_pooled_summary_and_session_level_bandwidths() -> None:
     assert summary["DF"]["angle_rmse_deg"].n == 2 and summary["DF"]["angle_rmse_deg"].n_missing == 1
     bw = session_level(sessions)["DF"]["angle_bandwidth_hz"]
     assert (bw.mean, bw.n, bw.n_missing) == (0.5, 1, 1)
+
+
+def test_parts_of_a_resumed_session_are_joined_and_count_once() -> None:
+    from analysis.study import merge_parts
+
+    p1 = _session("A", [1.0, 1.0])
+    p2 = _session("A", [9.0, 3.0, 3.0])
+    p2.path = Path("A_part2")
+    p2.trials = p2.trials[1:]  # the second part runs trials 1 and 2 again / on
+    merged = merge_parts([p1, p2])
+    assert len(merged) == 1 and [t.index for t in merged[0].trials] == [0, 1, 2]
+    assert [t.metrics["angle_rmse_deg"] for t in merged[0].trials] == [1.0, 3.0, 3.0]
+    out = grouped(merged + [_session("B", [5.0])], ("mjt",), ("angle_rmse_deg",))[("DF", None)]["angle_rmse_deg"]
+    assert out.n == 2 and out.mean == pytest.approx((7 / 3 + 5) / 2)
