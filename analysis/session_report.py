@@ -208,7 +208,9 @@ def _step(data: _TrialData, params: Mapping[str, Any], pre_force_n: np.ndarray) 
     baseline = float(np.mean(pre_force_n)) if pre_force_n.size >= 5 else pretension_n
     keep = (t >= onset_s) & (t <= end_s - STEP_END_GUARD_S)
     if keep.sum() < 3 or amplitude_n == baseline:
-        return {"rise_time_s": None, "rise_status": "no data", "amplitude_n": amplitude_n}, {}
+        why = "no data in the step" if keep.sum() < 3 else "the step's target equals its baseline"
+        return {"amplitude_n": amplitude_n, "rise_time_s": None, "rise_status": why, "delay_s": None,
+                "settling_time_s": None, "settling_status": why, "overshoot_pct": None}, {}  # fmt: skip
     s = m.step_metrics(t[keep], y[keep], onset_s, amplitude_n, baseline=baseline)
     out = {
         "amplitude_n": amplitude_n, "rise_time_s": s.rise_time_s, "rise_status": s.rise_status, "delay_s": s.delay_s,
