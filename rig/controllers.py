@@ -32,8 +32,10 @@ either way clamped to ``[pretension_n, force_limit_n]``. A missing setpoint
 Every controller has:
 - output limits: force commands in ``[pretension_n, COMMAND_FORCE_MAX_N]`` (pull
   only, the pretension floor keeps the cable from going slack; open_force up to
-  ``force_limit_n``); speed commands in ``[-speed_limit_m_s, +speed_limit_m_s]`` and never paying out while the measured
-  force is below the pretension (paying out a slack cable only adds slack);
+  ``force_limit_n``); speed commands in ``[-speed_limit_m_s, +speed_limit_m_s]``,
+  never paying out while the measured force is below the pretension (paying out
+  a slack cable only adds slack); IF's force error pays out only above
+  ``pretension_n + IF_SLACK_GUARD_N``;
 - anti-windup by conditional integration: the integral stops while the output
   is saturated in the direction the error pushes, and its contribution is
   bounded by the output range;
@@ -57,9 +59,12 @@ would lag every change of the reference by ``~F_ref / (I * e)`` and would not
 be "DF with friction compensation" at all. False reproduces the equation as
 printed.
 
-Default gains (`DEFAULT_GAINS`) were tuned on the simulated rig (`sim.plant`):
-DF/DFF are capped by the undamped motor-mass/cable mode (current mode adds no
-damping, so a larger P makes the feed-forward step ring); IF's P sets the force
+Default gains (`DEFAULT_GAINS`) were tuned on the simulated rig (`sim.plant`)
+with the bench protocols (steps 15-150 N, ramps 50 N/s) and the suit tasks:
+DF/DFF are capped by the undamped motor-mass/cable mode: current mode adds no
+damping, so the feed-forward step alone overshoots 40-50 % at the load cell; the
+integral must make up the ~40 % transmission loss, and I = 20 /s is the most
+that keeps a 150 N step below the 200 N force limit; IF's P sets the force
 bandwidth through the cable stiffness (``~P k`` rad/s: ~60 rad/s on the fixed
 bench with k ~ 30 kN/m, a few rad/s through the suit's soft tissue); its
 K_s = 0.09 m/rad is the moment arm of the default cable geometry near 60 deg.
@@ -141,6 +146,11 @@ CONTROL_PERIOD_S = 1e-3  # 1 kHz
 # sheath and gear lose ~40 % on the way, and the *measured* force is what the
 # force-limit trip guards.
 COMMAND_FORCE_MAX_N = 300.0
+# IF: below pretension + this the force error may not pay cable out. The sheath's
+# static friction holds up to ~10 N at the far end with the motor side slack, so
+# an admittance controller asked for 5 N there would pay out slack for ever (the
+# prototype's finding) and then strike the end when the next step reels it in.
+IF_SLACK_GUARD_N = 10.0
 
 # ---------------------------------------------------------------- packed parameters
 C_KIND = 0
@@ -177,8 +187,8 @@ _FAULT_SPEED_LIMIT = int(Fault.SPEED_LIMIT)
 
 DEFAULT_GAINS: dict[str, ControllerGains] = {
     # p: N/N, i: 1/s  (force command per force error)
-    "DF": ControllerGains(p=1.0, i=30.0),
-    "DFF": ControllerGains(p=1.0, i=30.0, dff_reference_feedforward=True),
+    "DF": ControllerGains(p=1.5, i=20.0),
+    "DFF": ControllerGains(p=1.5, i=20.0, dff_reference_feedforward=True),
     # p: (m/s)/N, i: (m/s)/(N s), k_s_m: m/rad
     "IF": ControllerGains(p=0.002, i=0.01, k_s_m=0.09),
     # p: (m/s)/rad, i: (m/s)/(rad s)
@@ -325,7 +335,12 @@ def controller_step(
             if force_n < pretension:
                 lo = 0.0
             ff = params[C_KS] * angular_velocity_rad_s
-            u = _pi_output(state, params[C_P], params[C_I], error, ff, dt, lo, speed_limit)
+            if force_n < pretension + IF_SLACK_GUARD_N:
+                # the force error may not pay out here; the arm-speed term still may
+                pi = _pi_output(state, params[C_P], params[C_I], error, 0.0, dt, 0.0, speed_limit)
+                u = _clip(pi + ff, lo, speed_limit)
+            else:
+                u = _pi_output(state, params[C_P], params[C_I], error, ff, dt, lo, speed_limit)
             mode = MODE_SPEED
         else:
             ff = f_ref

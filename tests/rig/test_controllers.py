@@ -71,6 +71,21 @@ def test_if_never_pays_out_a_cable_below_pretension():
     assert u >= 0.0
 
 
+def test_if_force_error_does_not_pay_out_what_the_sheath_holds_near_pretension():
+    c = make("IF", gains=ControllerGains(p=0.01, i=1.0, k_s_m=0.09))
+    # 8 N measured where 5 N is asked: the sheath may be holding it; paying out would only add slack
+    for _ in range(100):
+        _, u = c.step(5.0, 0.5, 0.0, 8.0, 0.0)
+        assert u == 0.0
+    assert c.integral >= 0.0
+    # the arm-speed term still moves the cable with a lowering arm
+    _, u = c.step(5.0, 0.5, -1.0, 8.0, 0.0)
+    assert u == pytest.approx(-0.09)
+    # well above the guard the force error pays out as usual
+    _, u = c.step(50.0, 0.5, 0.0, 60.0, 0.0)
+    assert u < 0.0
+
+
 @pytest.mark.parametrize("controller", ["DF", "DFF"])
 def test_force_commands_stay_within_pretension_and_ceiling(controller):
     c = make(controller, gains=ControllerGains(p=5.0, i=100.0), pretension_n=5.0)
