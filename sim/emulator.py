@@ -82,6 +82,7 @@ class EmulatedDevice:
         self._running = False
         self._silent = False
         self._reset_requested = False
+        self._unplug_request: threading.Event | None = None
         # what a test or the CLI may read
         self.sent_samples: dict[int, Sample] | None = {} if keep_sent else None
         self.last_sample: Sample | None = None
@@ -110,7 +111,14 @@ class EmulatedDevice:
 
     def unplug(self) -> None:
         """Pull the cable: the host's next read fails; the device's watchdog trips."""
-        self._unplug_fds()
+        if self._thread is None or not self._thread.is_alive():
+            self._unplug_fds()
+            return
+        # The serving thread closes the fds itself: closed under its select(), a
+        # reused fd number could be read as if it were still the pty.
+        done = threading.Event()
+        self._unplug_request = done
+        done.wait(2.0)
 
     def replug(self) -> str:
         """Plug back in behind the same path."""
@@ -214,6 +222,10 @@ class EmulatedDevice:
         while self._running:
             if self._reset_requested:
                 self._reboot()
+            if self._unplug_request is not None:
+                self._unplug_fds()
+                self._unplug_request.set()
+                self._unplug_request = None
             master = self._master
             now = time.monotonic()
             wait_s = max(0.0, next_poll - now)
@@ -234,12 +246,14 @@ class EmulatedDevice:
             now = time.monotonic()
             if now >= next_poll:
                 next_poll = now + self._poll_s
-                self._step_plant(now)
+                self._step_plant()
 
-    def _step_plant(self, now_s: float) -> None:
+    def _step_plant(self) -> None:
         samples = self._plant.samples(timeout_s=0.0)
-        if self._host_connected and now_s - self._last_host_frame_s > WATCHDOG_S:
-            self._trip_watchdog()
+        if self._host_connected and time.monotonic() - self._last_host_frame_s > WATCHDOG_S:
+            self._drain_input()  # judge by what is on the wire, not by when this thread got to read it
+            if self._host_connected and time.monotonic() - self._last_host_frame_s > WATCHDOG_S:
+                self._trip_watchdog()
         for s in samples:
             faults = s.faults | int(self._latched)
             status = s.status if self._host_configured else s.status & ~Status.CONFIGURED
@@ -260,6 +274,15 @@ class EmulatedDevice:
             self._send(s)
         if samples:
             self._armed = bool(samples[-1].status & Status.ARMED)
+
+    def _drain_input(self) -> None:
+        master = self._master
+        if master is None:
+            return
+        try:
+            self._receive(os.read(master, 65536))
+        except OSError:  # nothing waiting (EAGAIN), or unplugged
+            pass
 
     def _trip_watchdog(self) -> None:
         self._host_connected = False
