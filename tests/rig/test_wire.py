@@ -75,6 +75,7 @@ def _stream(msgs: list[wire.Message], seq0: int = 0) -> tuple[bytes, list[Frame]
 
 
 # --- round trips and vectors --------------------------------------------------------------------------------------
+@settings(deadline=None)  # timing is not what these tests check
 @given(messages, u16)
 def test_every_message_round_trips(msg: wire.Message, seq: int) -> None:
     d = Decoder()
@@ -135,7 +136,7 @@ def _accepted_are_originals(data: bytes, frames: list[Frame]) -> list[Frame]:
     return out
 
 
-@settings(max_examples=300)
+@settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=3000))
 def test_random_bytes_never_crash(data: bytes) -> None:
     d = Decoder()
@@ -143,7 +144,7 @@ def test_random_bytes_never_crash(data: bytes) -> None:
     assert d.stats.frames_ok == len(out) and d.stats.bytes_in == len(data)
 
 
-@settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(messages, min_size=1, max_size=12), st.data())
 def test_bit_flips_never_pass(msgs: list[wire.Message], data: st.DataObject) -> None:
     stream, frames = _stream(msgs)
@@ -154,7 +155,7 @@ def test_bit_flips_never_pass(msgs: list[wire.Message], data: st.DataObject) -> 
     assert len(out) <= len(frames)
 
 
-@settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(messages, min_size=1, max_size=12), st.data())
 def test_dropped_and_duplicated_bytes_never_pass(msgs: list[wire.Message], data: st.DataObject) -> None:
     stream, frames = _stream(msgs)
@@ -170,7 +171,7 @@ def test_dropped_and_duplicated_bytes_never_pass(msgs: list[wire.Message], data:
     _accepted_are_originals(bytes(buf), frames)
 
 
-@settings(max_examples=100)
+@settings(max_examples=100, deadline=None)
 @given(st.lists(messages, min_size=1, max_size=10), st.data())
 def test_truncation_yields_a_prefix_and_the_next_frame_resynchronises(msgs: list[wire.Message], data: st.DataObject) -> None:
     stream, frames = _stream(msgs)
@@ -183,7 +184,7 @@ def test_truncation_yields_a_prefix_and_the_next_frame_resynchronises(msgs: list
     assert d.feed(b"\x00" + tail)[-1] == Frame(500, Heartbeat(1))
 
 
-@settings(max_examples=60)
+@settings(max_examples=60, deadline=None)
 @given(st.lists(messages, min_size=1, max_size=10), st.lists(st.integers(1, 50), min_size=1, max_size=30))
 def test_chunking_does_not_change_the_result(msgs: list[wire.Message], sizes: list[int]) -> None:
     stream, frames = _stream(msgs)
