@@ -16,7 +16,7 @@ from analysis.study import StudyResults, Table, by_condition, study_tables, writ
 def figure_svg(fig: Figure) -> str:
     """The figure as an inline <svg> element (text kept as text, so it stays searchable and sharp)."""
     buf = io.StringIO()
-    fig.savefig(buf, format="svg", bbox_inches="tight", metadata={"Date": None})
+    fig.savefig(buf, format="svg", metadata={"Date": None})  # constrained layout: no second "tight" pass
     svg = buf.getvalue()
     return svg[svg.index("<svg"):]
 
