@@ -10,6 +10,15 @@ Pacing is the caller's choice, not a second code path: unpaced, each
 `samples()` advances ``chunk_s`` of simulated time; paced (``realtime=True``),
 it advances to the wall clock since `open()`.
 
+Status and faults: `Status` bits come from the kernel each sample (ARMED,
+FORCE_MODE / SPEED_MODE from the mode actually commanded, SAFE_STATE while the
+motor is disabled, ESTOP while latched, SETPOINT_STARVED past the last stamp of
+the active controller's setpoints). Trips (FORCE_LIMIT, SPEED_LIMIT) latch in
+the controller until `arm()`; the warnings MOTOR_SATURATED (current at a limit)
+and SLACK_CABLE (measured force below half the pretension while armed and
+tethered) are reported while they hold. The e-stop and trips disable the motor
+(see `rig.controllers` for why not pretension only).
+
 Reproducibility: every random number comes from the seed. Noise is drawn per
 second of rig time from ``numpy.random.default_rng([seed, NOISE_STREAM, second])``
 (so a run does not depend on how it was chunked), the participant from
