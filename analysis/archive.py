@@ -149,6 +149,8 @@ def _walk_records(f: Any, raw: RawArchive) -> None:
         if len(body) < length:
             raise EOFError("file ends inside a record")
         if op == Opcode.FOOTER:
+            if f.read(8) != _MAGIC:
+                raise EOFError("file ends inside its closing magic")
             raw.complete = True
             return
         if op == Opcode.DATA_END:
@@ -188,6 +190,8 @@ def read_raw(path: Path | str) -> RawArchive:
     raw = RawArchive(path=path, complete=False, note="")
     with f:
         head = f.read(8)
+        if head == b"":
+            raise ArchiveError(f"{path} is empty: the session was stopped before anything was written")
         if head != _MAGIC:
             raise ArchiveError(f"{path} is not an MCAP archive (its first bytes are {head[:8]!r})")
         try:

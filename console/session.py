@@ -534,24 +534,34 @@ class Session:
         labels = np.full(n, -1.0)
         angle_ref = np.full(n, np.nan)
         refs: list[tuple[str, np.ndarray, int, np.ndarray]] = []  # field, t_us, index, values
+        # Consecutive batches of one window are handled as one run (numpy per run, not per batch).
+        runs: list[tuple[int, int, _Window | None]] = []
         o = 0
         for batch, w in pending:
-            m = len(batch)
-            if w is not None:
-                seg_t = t_us[o : o + m]
-                inside = (seg_t >= w.start_us) & (seg_t < w.end_us)
-                if inside.any():
-                    labels[o : o + m][inside] = w.trial.index
-                    if w is self._window:
-                        self._trial_cols.append(arr[o : o + m][inside])
-                    if w.ref_field is not None and w.ref_t_us is not None and w.ref_values is not None:
-                        ti = seg_t[inside]
-                        j = np.clip(np.searchsorted(w.ref_t_us, ti, "right") - 1, 0, len(w.ref_values) - 1)
-                        vals = w.ref_values[j]
-                        if w.angle_ref:
-                            angle_ref[o : o + m][inside] = vals
-                        refs.append((w.ref_field, ti, w.trial.index, vals))
-            o += m
+            if runs and runs[-1][2] is w:
+                runs[-1] = (runs[-1][0], o + len(batch), w)
+            else:
+                runs.append((o, o + len(batch), w))
+            o += len(batch)
+        for a, b, w in runs:
+            if w is None:
+                continue
+            seg_t = t_us[a:b]
+            # Samples arrive in time order: the window is one contiguous slice of the run.
+            i0 = a + int(np.searchsorted(seg_t, w.start_us, "left"))
+            i1 = a + int(np.searchsorted(seg_t, w.end_us, "left"))
+            if i1 <= i0:
+                continue
+            labels[i0:i1] = w.trial.index
+            if w is self._window:
+                self._trial_cols.append(arr[i0:i1])
+            if w.ref_field is not None and w.ref_t_us is not None and w.ref_values is not None:
+                ti = t_us[i0:i1]
+                j = np.searchsorted(w.ref_t_us, ti, "right") - 1
+                vals = w.ref_values[np.minimum(np.maximum(j, 0), len(w.ref_values) - 1)]
+                if w.angle_ref:
+                    angle_ref[i0:i1] = vals
+                refs.append((w.ref_field, ti, w.trial.index, vals))
         wr = self._writer
         if wr is not None and not wr.failed:
             self._archive_rows(self._ids[TELEMETRY_TOPIC], TELEMETRY_FORMAT, t_us, np.column_stack((arr, labels)))

@@ -173,7 +173,7 @@ def test_sigkill_loses_under_a_second_then_repair_and_resume_complete_the_sessio
         while warm_rig_s is None and time.monotonic() < deadline:
             time.sleep(0.1)
             files = list(out_dir.glob("*.mcap"))
-            if files:
+            if files and files[0].stat().st_size > 8:
                 t = read_archive(files[0]).telemetry["t_us"]
                 if len(t) > 0:
                     warm_rig_s, warm_at = t[-1] / 1e6, time.monotonic()
