@@ -97,6 +97,8 @@ class SimRig(Rig):
     ):
         if not (0.001 <= chunk_s <= 10.0):
             raise ValueError(f"SimRig chunk_s = {chunk_s!r}: accepted 0.001 to 10 s")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"SimRig seed = {seed!r}: accepted an integer >= 0")
         self.seed = int(seed)
         self.realtime = bool(realtime)
         self.chunk_s = float(chunk_s)

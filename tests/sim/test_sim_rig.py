@@ -29,6 +29,12 @@ def opened(config: RigConfig, **kw) -> SimRig:
     return rig
 
 
+@pytest.mark.parametrize("kw", [{"seed": -1}, {"seed": 1.5}, {"chunk_s": 0.0}])
+def test_bad_construction_is_refused_with_the_value_named(kw):
+    with pytest.raises(ValueError, match=next(iter(kw))):
+        SimRig(**kw)
+
+
 def test_is_a_rig_and_needs_open_before_samples():
     rig = SimRig()
     assert isinstance(rig, Rig)
