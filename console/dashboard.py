@@ -19,6 +19,7 @@ import json
 import math
 import threading
 import time
+import traceback
 from collections import deque
 from dataclasses import fields
 from typing import TYPE_CHECKING, Any
@@ -244,7 +245,7 @@ class OperatorPanel:
         self.h["protocol"].on_update(lambda e: self.dash.set_field("protocol", e.target.value, self))
         self.h["seed"] = gui.add_text("Seed (blank = from number)", initial_value="")
         self.h["seed"].on_update(lambda e: self.dash.set_field("seed", e.target.value, self))
-        self.h["conditions"] = gui.add_text("Conditions (blank = all)", initial_value="")
+        self.h["conditions"] = gui.add_text("Conditions, in order (blank = the protocol's)", initial_value="")
         self.h["conditions"].on_update(lambda e: self.dash.set_field("conditions", e.target.value, self))
         self.protocol_md = gui.add_markdown("")
 
@@ -445,6 +446,9 @@ class Dashboard:
         self.server.stop()
 
     def _connect(self, client: viser.ClientHandle) -> None:
+        names = self._list_protocols()  # a protocol file added since the start shows up on the next (re)load
+        if names:
+            self.protocol_names = names
         panel = OperatorPanel(self, client)
         with self._lock:
             self.panels[client.client_id] = panel
@@ -653,8 +657,10 @@ class Dashboard:
                 for p in panels:
                     try:
                         p.refresh(st)
-                    except Exception:
-                        pass  # a tab closing mid-update
+                    except Exception as e:  # a tab closing mid-update; anything else is a bug to see
+                        if p.client.client_id in self.panels:
+                            self.log(f"refresh of tab {p.client.client_id} failed: {type(e).__name__}: {e}")
+                            traceback.print_exc()
                 self.server.flush()
             except Exception as e:
                 self.log(f"dashboard refresh failed: {type(e).__name__}: {e}")

@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import html
 import math
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -96,11 +97,11 @@ def _polyline(x: np.ndarray, y: np.ndarray) -> str:
     return " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(x[ok], y[ok]))
 
 
-def _svg_open(frame: ViewFrame) -> str:
+def _layer_open(element_id: str, z: int, background: str, attrs: str = "") -> str:
+    # each layer is its own compositing layer, so a new frame repaints only the moving parts
     return (
-        f'<div id="exo-participant" data-mode="{frame.mode}" data-sample-wall-ms="{frame.sample_wall_ms:.3f}" '
-        f'data-sent-wall-ms="{frame.sent_wall_ms:.3f}" '
-        f'style="position:fixed;inset:0;z-index:10000;background:{BACKGROUND};">'
+        f'<div id="{element_id}" {attrs}style="position:fixed;inset:0;z-index:{z};background:{background};'
+        f'will-change:transform;pointer-events:none">'
         f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {WIDTH} {HEIGHT}" preserveAspectRatio="xMidYMid meet" '
         f'style="width:100vw;height:100vh;display:block;font-family:DejaVu Sans,Arial,sans-serif">'
     )
@@ -117,9 +118,9 @@ def _header(frame: ViewFrame) -> str:
     return "".join(parts)
 
 
-def _trace_svg(frame: ViewFrame) -> str:
+def _trace_backdrop_svg(preview_s: float) -> str:
     out = []
-    x_now = float(_x_of(np.array([0.0]), frame.preview_s)[0])
+    x_now = float(_x_of(np.array([0.0]), preview_s)[0])
     for a in (0, 30, 60, 90):
         y = float(_y_of(np.array([a]))[0])
         out.append(f'<line x1="140" y1="{y:.1f}" x2="{WIDTH - 40}" y2="{y:.1f}" stroke="{GRID_COLOUR}" stroke-width="3"/>')
@@ -127,6 +128,12 @@ def _trace_svg(frame: ViewFrame) -> str:
     # the preview region is slightly lighter so "ahead" reads at a glance
     out.append(f'<rect x="{x_now:.1f}" y="110" width="{WIDTH - 40 - x_now:.1f}" height="{HEIGHT - 150}" fill="#ffffff" opacity="0.04"/>')
     out.append(f'<line x1="{x_now:.1f}" y1="110" x2="{x_now:.1f}" y2="{HEIGHT - 40}" stroke="#ffffff" stroke-width="4" opacity="0.6"/>')
+    return "".join(out)
+
+
+def _trace_svg(frame: ViewFrame) -> str:
+    out = []
+    x_now = float(_x_of(np.array([0.0]), frame.preview_s)[0])
     if frame.ref_t_s.size:
         x, y = _x_of(frame.ref_t_s, frame.preview_s), _y_of(frame.ref_angle_deg)
         past = frame.ref_t_s <= 0
@@ -152,8 +159,13 @@ def _arm_end(cx: float, cy: float, length: float, angle_deg: float) -> tuple[flo
     return cx + length * math.sin(r), cy + length * math.cos(r)
 
 
-def _avatar_svg(frame: ViewFrame) -> str:
-    cx, cy, arm = 640.0, 300.0, 420.0
+AVATAR_SHOULDER = (640.0, 300.0)
+AVATAR_ARM = 420.0
+
+
+def _avatar_backdrop_svg() -> str:
+    cx, cy = AVATAR_SHOULDER
+    arm = AVATAR_ARM
     out = [
         # torso and head, for orientation only
         f'<rect x="{cx - 130}" y="{cy - 40}" width="150" height="480" rx="60" fill="#2c3444"/>',
@@ -164,6 +176,13 @@ def _avatar_svg(frame: ViewFrame) -> str:
         out.append(f'<line x1="{cx}" y1="{cy}" x2="{ex:.1f}" y2="{ey:.1f}" stroke="{GRID_COLOUR}" stroke-width="3"/>')
         tx, ty = _arm_end(cx, cy, arm + 115, a)
         out.append(f'<text x="{tx:.1f}" y="{ty + 16:.1f}" font-size="40" fill="{TEXT_COLOUR}" opacity="0.7" text-anchor="middle">{a}°</text>')
+    return "".join(out)
+
+
+def _avatar_svg(frame: ViewFrame) -> str:
+    cx, cy = AVATAR_SHOULDER
+    arm = AVATAR_ARM
+    out = []
     if frame.ref_t_s.size:
         ref_now = float(np.interp(0.0, frame.ref_t_s, frame.ref_angle_deg))
         ex, ey = _arm_end(cx, cy, arm, ref_now)
@@ -194,15 +213,29 @@ def _cue_svg(frame: ViewFrame) -> str:
     return "".join(out)
 
 
+def backdrop_key(frame: ViewFrame) -> tuple[str, float]:
+    """What the backdrop depends on: it is resent only when this changes."""
+    return ("cue" if frame.cue is not None else frame.mode, frame.preview_s)
+
+
+def render_backdrop(frame: ViewFrame) -> str:
+    """The still part of the screen (background, grid, labels, torso), behind `render_html`."""
+    kind, preview_s = backdrop_key(frame)
+    body = "" if kind == "cue" else _avatar_backdrop_svg() if kind == "avatar" else _trace_backdrop_svg(preview_s)
+    return _layer_open("exo-backdrop", 9999, BACKGROUND) + body + "</svg></div>"
+
+
 def render_html(frame: ViewFrame) -> str:
-    """The participant page's content for one frame (an SVG in a full-window overlay)."""
+    """The moving part of the participant page for one frame (an SVG in a full-window overlay)."""
     if frame.cue is not None:
         body = _cue_svg(frame)
     elif frame.mode == "avatar":
         body = _avatar_svg(frame)
     else:
         body = _trace_svg(frame)
-    return _svg_open(frame) + _header(frame) + body + "</svg></div>"
+    attrs = (f'data-mode="{frame.mode}" data-sample-wall-ms="{frame.sample_wall_ms:.3f}" '
+             f'data-sent-wall-ms="{frame.sent_wall_ms:.3f}" ')
+    return _layer_open("exo-participant", 10000, "transparent", attrs) + _header(frame) + body + "</svg></div>"
 
 
 def _mmss(seconds: float) -> str:
@@ -215,6 +248,7 @@ def _state_name(session: Any) -> str:
     return str(getattr(state, "value", state)).lower()
 
 
+_SENT_ATTR = re.compile(r'data-sent-wall-ms="[^"]*"')
 COUNTDOWN_S = 5.0  # the last seconds of a rest show a countdown
 
 
@@ -273,6 +307,8 @@ class FrameBuilder:
         snap = session.live.snapshot(PAST_S + 0.5)
         t_s = np.asarray(snap.get("t_s", ()), dtype=float)
         angle_deg = np.asarray(snap.get("angle_deg", ()), dtype=float)
+        finite = np.isfinite(t_s) & np.isfinite(angle_deg)  # a sensor's first samples may be NaN
+        t_s, angle_deg = t_s[finite], angle_deg[finite]
         trial_t_s = float(getattr(session, "trial_time_s", 0.0) or 0.0)
         past_t = past_a = np.zeros(0)
         sample_wall_ms = wall_s * 1000.0
@@ -314,7 +350,10 @@ class ParticipantView:
         self.server.gui.configure_theme(dark_mode=True, show_logo=False, show_share_button=False, control_width="small")
         self.server.gui.set_panel_label(None)
         self.server.gui.add_html(CHROME_STYLE)
-        self._screen = self.server.gui.add_html(render_html(ViewFrame(cue="Please wait")))
+        first = ViewFrame(cue="Please wait")
+        self._backdrop = self.server.gui.add_html(render_backdrop(first))
+        self._backdrop_key = backdrop_key(first)
+        self._screen = self.server.gui.add_html(render_html(first))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="participant-view", daemon=True)
         self.frames_sent = 0
@@ -342,13 +381,18 @@ class ParticipantView:
             try:
                 wall_s = time.time()
                 frame = self._builder.build(self._get_session(), self._mode, wall_s)
-                content = render_html(dataclasses.replace(frame, sent_wall_ms=wall_s * 1000.0))
             except Exception as e:  # a half-started session must not kill the screen
-                content = render_html(ViewFrame(cue="Please wait", cue_detail=type(e).__name__))
-            if content.split('data-sent-wall-ms', 1)[0] != last.split('data-sent-wall-ms', 1)[0]:
+                frame = ViewFrame(cue="Please wait", cue_detail=type(e).__name__)
+            frame = dataclasses.replace(frame, sent_wall_ms=time.time() * 1000.0)
+            content = render_html(frame)
+            key = _SENT_ATTR.sub("", content)  # a frame that differs only in its send time is not sent
+            if key != last:
+                if backdrop_key(frame) != self._backdrop_key:
+                    self._backdrop_key = backdrop_key(frame)
+                    self._backdrop.content = render_backdrop(frame)
                 self._screen.content = content
                 self.server.flush()
-                last = content
+                last = key
                 self.frames_sent += 1
             next_s += period_s
             delay = next_s - time.perf_counter()

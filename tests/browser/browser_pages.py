@@ -177,7 +177,11 @@ def press(page, button: str, done, what: str, tries: int = 3, wait_s: float = 5.
     input's event can be dropped; the console's buttons are idempotent, so a
     second click is safe, and this is what an operator does too."""
     for _ in range(tries):
-        page.get_by_role("button", name=button, exact=True).first.click()
+        target = page.get_by_role("button", name=button, exact=True).locator("visible=true").first
+        try:
+            target.click(timeout=wait_s * 1000)
+        except Exception as e:  # disabled or absent: report what the page says
+            raise AssertionError(f"cannot press {button!r} ({type(e).__name__}); page says:\n{body_text(page)[:1500]}") from e
         deadline = time.monotonic() + wait_s
         while time.monotonic() < deadline:
             if done():
