@@ -14,7 +14,6 @@ access-token field until it has entered the token printed in the terminal.
 from __future__ import annotations
 
 import hmac
-import io
 import json
 import math
 import threading
@@ -179,13 +178,10 @@ class OperatorPanel:
             self._build_protocol()
         with tabs.add_tab("Assistance", viser.Icon.ADJUSTMENTS):
             self._build_assistance()
-        with tabs.add_tab("Trials", viser.Icon.TABLE):
-            self.metrics_md = gui.add_markdown("Quick metrics appear here after each trial.")
-        with tabs.add_tab("Rig", viser.Icon.PLUG):
-            self.rig_md = gui.add_markdown("")
+        # The left column stays short enough not to scroll, so the e-stop never leaves the screen;
+        # live plots, calibration review and the long tables get the rest of the window.
         gui.main_panel.dock_left()
         gui.main_panel.set_width(470)
-        # live plots and the calibration review get the rest of the window
         wide = gui.add_panel()
         with wide.add_tab("Live", viser.Icon.CHART_LINE):
             self.trial_md = gui.add_markdown("")
@@ -197,6 +193,13 @@ class OperatorPanel:
                 b = gui.add_button(ACTION_LABELS[name], color="green" if name.startswith("accept") else None)
                 b.on_click(lambda e, n=name: self._action(n))
                 self.buttons[name + "_tab"] = b
+        with wide.add_tab("Trials", viser.Icon.TABLE):
+            gui.add_markdown("**Quick metrics** (latest first)")
+            self.metrics_md = gui.add_markdown("Quick metrics appear here after each trial.")
+            gui.add_markdown("**The expanded protocol**")
+            self.protocol_table_md = gui.add_markdown("")
+        with wide.add_tab("Rig", viser.Icon.PLUG):
+            self.rig_md = gui.add_markdown("")
         wide.dock_right()
         wide.set_width(1000)
         self.built = True
@@ -210,15 +213,15 @@ class OperatorPanel:
         self.plot_angle = self.gui.add_uplot(
             (x, x, x), (s_t, {"label": "reference (deg)", "stroke": "#1c7ed6", "width": 2},
                         {"label": "measured (deg)", "stroke": "#f08c00", "width": 2}),
-            title="Elevation angle", scales=scale, aspect=3.2)
+            title="Elevation angle", scales=scale, aspect=4.2)
         self.plot_force = self.gui.add_uplot(
             (x, x, x), (s_t, {"label": "reference (N)", "stroke": "#1c7ed6", "width": 2},
                         {"label": "measured (N)", "stroke": "#f08c00", "width": 2}),
-            title="Cable force", scales=scale, aspect=3.2)
+            title="Cable force", scales=scale, aspect=4.2)
         self.plot_out = self.gui.add_uplot(
             (x, x, x), (s_t, {"label": "force command (N)", "stroke": "#2f9e44", "width": 2, "scale": "N"},
                         {"label": "speed command (m/s)", "stroke": "#ae3ec9", "width": 2, "scale": "mps"}),
-            title="Controller output", aspect=3.2,
+            title="Controller output", aspect=4.2,
             scales={"x": {"time": False}, "N": {"auto": True}, "mps": {"auto": True}},
             axes=({}, {"scale": "N", "label": "N"}, {"scale": "mps", "side": 1, "label": "m/s", "grid": {"show": False}}))
 
@@ -289,7 +292,9 @@ class OperatorPanel:
         other = "; ".join(d.other_problems)
         self.set_prop("form_other", self.form_other_md, "content", f"<span style='color:#e03131'>⚠ {other}</span>" if other else "")
         self.set_prop("form_other", self.form_other_md, "visible", bool(other))
-        self.set_prop("protocol_md", self.protocol_md, "content", d.protocol_text)
+        summary, _, table = d.protocol_text.partition("\n| # |")
+        self.set_prop("protocol_md", self.protocol_md, "content", summary)
+        self.set_prop("protocol_table_md", self.protocol_table_md, "content", "| # |" + table if table else "-")
         self.set_prop("gains_md", self.gains_md, "content", d.gains_text())
 
     def refresh(self, st: dict[str, Any]) -> None:
@@ -792,10 +797,8 @@ class Dashboard:
             self._cal_image, self._cal_text = None, f"Calibration figure failed: {type(e).__name__}: {e}"
 
     def _calibration_figure(self, fit: Any) -> tuple[np.ndarray, str]:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
 
         from rig.ga_model import fitted_force_n_array, ga_force_n_array, geometric_ga_model
 
@@ -807,7 +810,9 @@ class Dashboard:
         if self.participant is not None:
             geo_cfg = geometric_ga_model(self.participant.anthropometrics(), self.participant.geometry())
             geo = ga_force_n_array(np.radians(grid_deg), geo_cfg)
-        fig, (ax, axr) = plt.subplots(2, 1, figsize=(6.4, 6.0), dpi=90, height_ratios=(3, 1.3), sharex=True)
+        fig = Figure(figsize=(8.0, 6.4), dpi=90)  # no pyplot: this runs off the main thread
+        canvas = FigureCanvasAgg(fig)
+        ax, axr = fig.subplots(2, 1, height_ratios=(3, 1.3), sharex=True)
         if angle.size > 2:
             rising = np.gradient(angle) >= 0
             ax.plot(angle[rising], force[rising], ".", ms=2, color="#e8590c", label="measured, lifting")
@@ -826,14 +831,13 @@ class Dashboard:
         axr.set_ylabel("residual (N)")
         axr.grid(alpha=0.3)
         fig.tight_layout()
-        buf = io.BytesIO()
-        fig.canvas.draw()
-        image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-        plt.close(fig)
-        del buf
+        canvas.draw()
+        image = np.asarray(canvas.buffer_rgba())[..., :3].copy()
         ok = bool(getattr(fit, "ok", False))
         problems = list(getattr(fit, "problems", []) or [])
         text = (f"**Calibration fit: {'OK' if ok else 'CHECK'}** · RMSE {_fmt(float(getattr(fit, 'rmse_n', float('nan'))))} N"
                 + ("  \n⚠ " + "  \n⚠ ".join(problems) if problems else "")
-                + "  \nAccept to use the fitted model for the conditions, or redo the sweep.")
+                + ("  \nAccept to use the fitted model for the conditions, or redo the sweep." if ok else
+                   "  \nThe fit failed its checks and cannot be accepted: redo the sweep, or skip it to carry on "
+                   "with the geometric estimate."))
         return image, text
