@@ -12,6 +12,7 @@ from collections.abc import Mapping, Sequence
 import matplotlib
 
 matplotlib.use("Agg")  # no display: the report and the dashboard render to files / bytes
+import matplotlib.ticker
 import numpy as np
 from matplotlib.figure import Figure
 
@@ -38,6 +39,10 @@ def colour(condition: str) -> str:
 def _style(ax) -> None:  # type: ignore[no-untyped-def]
     ax.grid(True, which="both", alpha=0.3, linewidth=0.6)
     ax.spines[["top", "right"]].set_visible(False)
+    if ax.get_xscale() == "log":  # plain numbers (0.05, 0.1, 0.5, 1) rather than 5 x 10^-2
+        ax.xaxis.set_major_locator(matplotlib.ticker.LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
 
 
 def _series(per_level: Mapping[float | None, Mapping[str, Stat]], metric: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -49,11 +54,11 @@ def _series(per_level: Mapping[float | None, Mapping[str, Stat]], metric: str) -
     return x, y, e
 
 
-def _line_with_band(ax, x, y, e, cond: str, marker: str = "o") -> None:  # type: ignore[no-untyped-def]
+def _line_with_band(ax, x, y, e, cond: str, marker: str = "o", label: str | None = None) -> None:  # type: ignore[no-untyped-def]
     if x.size == 0:
         return
     c = colour(cond)
-    ax.plot(x, y, marker=marker, markersize=3.5, color=c, label=cond, linewidth=1.3)
+    ax.plot(x, y, marker=marker, markersize=3.5, color=c, label=cond if label is None else label, linewidth=1.3)
     if np.any(e > 0):
         ax.fill_between(x, y - e, y + e, color=c, alpha=0.18, linewidth=0)
 
@@ -116,7 +121,7 @@ def frequency_figure(data: PerLevel, panels: Sequence[tuple[Sequence[str], str]]
             per_level = data[cond]
             for j, name in enumerate(names):
                 x, y, e = _series(per_level, name)
-                _line_with_band(ax, x, y, e, cond if j == 0 else "_" + cond, markers[j % len(markers)])
+                _line_with_band(ax, x, y, e, cond, markers[j % len(markers)], label=None if j == 0 else "_" + cond)
         ax.set_xscale("log")
         ax.set_ylabel(label)
         _style(ax)

@@ -335,7 +335,8 @@ def condition_metrics(trials: Sequence[TrialResult], kind: str) -> dict[str, dic
     out: dict[str, dict[str, Any]] = {}
     by_cond: dict[str, list[TrialResult]] = {}
     for tr in trials:
-        if tr.kind in ("sine", "force_sine") and tr.condition is not None:
+        # a trial cut short by a fault or an abort is no point of the sweep
+        if tr.kind in ("sine", "force_sine") and tr.condition is not None and tr.status in ("completed", "truncated"):
             by_cond.setdefault(tr.condition, []).append(tr)
     for cond, trs in by_cond.items():
         res: dict[str, Any] = {}
