@@ -61,3 +61,18 @@ def test_parts_of_a_resumed_session_are_joined_and_count_once() -> None:
     assert [t.metrics["angle_rmse_deg"] for t in merged[0].trials] == [1.0, 3.0, 3.0]
     out = grouped(merged + [_session("B", [5.0])], ("mjt",), ("angle_rmse_deg",))[("DF", None)]["angle_rmse_deg"]
     assert out.n == 2 and out.mean == pytest.approx((7 / 3 + 5) / 2)
+
+
+def test_bandwidth_ignores_sine_trials_cut_short() -> None:
+    from analysis.session_report import condition_metrics
+
+    def sine(i: int, f: float, g: float, status: str = "completed") -> TrialResult:
+        return TrialResult("A", i, "p", "DF", "sine", status, {"frequency_hz": f},
+                           {"frequency_hz": f, "angle_gain_db": g, "force_gain_db": g})  # fmt: skip
+
+    trials = [sine(0, 0.1, 0.0), sine(1, 0.2, -1.0), sine(2, 0.4, -2.0), sine(3, 0.5, -9.0, "faulted")]
+    cm = condition_metrics(trials, "suit")["DF"]
+    assert cm["angle_bandwidth_hz"] is None and cm["angle_bandwidth_status"] == "not reached within the tested range"
+    trials[3].status = "completed"
+    assert condition_metrics(trials, "suit")["DF"]["angle_bandwidth_hz"] == pytest.approx(
+        np.exp(np.log(0.4) + (1 / 7) * (np.log(0.5) - np.log(0.4))))
