@@ -433,7 +433,7 @@ def analyse_archive(archive: Archive) -> SessionResult:
         pre = _window(t_us, span.start_us - int(BASELINE_WINDOW_S * 1e6), span.start_us - 1)
         try:
             result.metrics, result.trace = trial_metrics(trial_kind, condition, data, params, tel["force_n"][pre])
-        except ValueError as e:  # a span too short for a metric: say so, keep the rest of the session
+        except (ValueError, IndexError, ZeroDivisionError) as e:  # e.g. a span too short: say so, keep the rest
             result.metrics = {"note": f"not analysed: {e}"}
         if span.status == "truncated":
             result.metrics["note"] = "the archive ends inside this trial; analysed up to its end"

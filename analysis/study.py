@@ -75,6 +75,8 @@ def _analyse_one(path: Path) -> SessionResult | str:
         return analyse_file(path)
     except ArchiveError as e:
         return str(e)
+    except Exception as e:  # noqa: BLE001 - one bad file must not lose the others' results
+        return f"{path}: analysis failed ({type(e).__name__}: {e}); the other files are analysed"
 
 
 def analyse_files(paths: Sequence[Path], workers: int | None = None) -> tuple[list[SessionResult], list[str]]:
