@@ -21,6 +21,7 @@ from io import BytesIO
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
@@ -52,13 +53,39 @@ class RawArchive:
     channels: dict[int, tuple[str, str, bytes]] = field(default_factory=dict)  # id -> (topic, schema name, schema)
     metadata_records: list[tuple[str, dict[str, str]]] = field(default_factory=list)
     attachment_records: list[tuple[str, str, bytes, int]] = field(default_factory=list)  # name, media type, data, log time
-    messages: list[tuple[int, int, bytes]] = field(default_factory=list)  # channel id, log_time_ns, data
+    segments: list[MessageSegment] = field(default_factory=list)  # messages, chunk by chunk, in file order
     chunks: int = 0
     schemas: dict[int, tuple[str, bytes]] = field(default_factory=dict)  # id -> (name, schema)
 
+    @property
+    def messages(self) -> list[tuple[int, int, bytes]]:
+        """Every message as (channel id, log_time_ns, data), in file order (built on demand)."""
+        return [(int(c), int(t), seg.buf[a:b].tobytes()) for seg in self.segments
+                for c, t, a, b in zip(seg.channel_id, seg.log_time_ns, seg.start, seg.end)]  # fmt: skip
+
+    @property
+    def message_count(self) -> int:
+        return sum(len(seg.channel_id) for seg in self.segments)
+
+    def channel_ids(self, topic: str) -> list[int]:
+        return [cid for cid, (t, _, _) in self.channels.items() if t == topic]
+
     def topic_messages(self, topic: str) -> list[tuple[int, bytes]]:
-        ids = {cid for cid, (t, _, _) in self.channels.items() if t == topic}
-        return [(t, d) for cid, t, d in self.messages if cid in ids]
+        """(log_time_ns, data) of one topic's messages, in file order."""
+        times, parts = _topic_messages(self, topic)
+        return list(zip(times.tolist(), _topic_bytes(parts)))
+
+
+@dataclass
+class MessageSegment:
+    """The messages of one chunk: its decompressed bytes and, per message, the channel id,
+    log time and where its data lies in `buf`."""
+
+    buf: np.ndarray  # uint8
+    channel_id: np.ndarray  # int64
+    log_time_ns: np.ndarray  # int64
+    start: np.ndarray  # int64, data start in buf
+    end: np.ndarray  # int64, data end in buf
 
 
 @dataclass
@@ -101,21 +128,52 @@ def _parse_chunk(chunk: Chunk, raw: RawArchive) -> None:
         raise ArchiveError(f"{raw.path}: unsupported chunk compression {chunk.compression!r}")
     if len(data) != chunk.uncompressed_size or (chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc):
         raise ValueError("chunk CRC or size mismatch")
-    pos, end = 0, len(data)
-    unpack_head = struct.Struct("<BQ").unpack_from
-    unpack_msg = struct.Struct("<HIQ").unpack_from
-    out = raw.messages
-    while pos < end:
-        op, length = unpack_head(data, pos)
-        body = pos + 9
-        if op == _MESSAGE_OPCODE:
-            cid, _seq, log_time = unpack_msg(data, body)
-            out.append((cid, log_time, data[body + 22 : body + length]))
-        elif op in (0x03, 0x04):
-            rec = ReadDataStream(BytesIO(data[body : body + length]))
-            _take(Schema.read(rec) if op == 0x03 else Channel.read(rec), raw)
-        pos = body + length
+    buf = np.frombuffer(data, dtype=np.uint8)
+    ops, cids, times, starts, ends, clean = _scan_records(buf)
+    if not clean:
+        raise ValueError("a record runs past the end of its chunk")
+    for k in np.nonzero((ops == 0x03) | (ops == 0x04))[0]:  # schemas and channels written inside chunks
+        rec = ReadDataStream(BytesIO(data[starts[k] : ends[k]]))
+        _take(Schema.read(rec) if ops[k] == 0x03 else Channel.read(rec), raw)
+    m = ops == _MESSAGE_OPCODE
+    raw.segments.append(MessageSegment(buf, cids[m], times[m], starts[m], ends[m]))
     raw.chunks += 1
+
+
+@numba.njit(cache=True)
+def _scan_records(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Walk the records of a chunk: opcode, channel id, log time (messages) and the data span of each;
+    `clean` is False when the last record runs past the end."""
+    n = buf.size
+    cap = n // 9 + 1
+    ops = np.empty(cap, np.uint8)
+    cids = np.zeros(cap, np.int64)
+    times = np.zeros(cap, np.int64)
+    starts = np.empty(cap, np.int64)
+    ends = np.empty(cap, np.int64)
+    k = 0
+    pos = 0
+    while pos + 9 <= n:
+        length = np.int64(0)
+        for b in range(8):
+            length |= np.int64(buf[pos + 1 + b]) << (8 * b)
+        body = pos + 9
+        if length < 0 or body + length > n:
+            return ops[:k], cids[:k], times[:k], starts[:k], ends[:k], False
+        op = buf[pos]
+        ops[k] = op
+        starts[k] = body
+        ends[k] = body + length
+        if op == 0x05 and length >= 22:
+            cids[k] = np.int64(buf[body]) | (np.int64(buf[body + 1]) << 8)
+            t = np.int64(0)
+            for b in range(8):
+                t |= np.int64(buf[body + 6 + b]) << (8 * b)
+            times[k] = t
+            starts[k] = body + 22
+        k += 1
+        pos = body + length
+    return ops[:k], cids[:k], times[:k], starts[:k], ends[:k], pos == n
 
 
 def _take(record: Any, raw: RawArchive) -> None:
@@ -160,7 +218,9 @@ def _walk_records(f: Any, raw: RawArchive) -> None:
             continue  # the summary repeats what the data section held
         if op == Opcode.MESSAGE:  # outside chunks (files written without chunking)
             cid, _seq, log_time = struct.unpack_from("<HIQ", body)
-            raw.messages.append((cid, log_time, body[22:]))
+            one = np.array([0], dtype=np.int64)
+            raw.segments.append(MessageSegment(np.frombuffer(body, dtype=np.uint8), one + cid, one + log_time,
+                                               one + 22, one + len(body)))  # fmt: skip
             continue
         reader = _RECORD_READERS.get(op)
         if reader is None:
@@ -201,7 +261,7 @@ def read_raw(path: Path | str) -> RawArchive:
         except (McapError, EOFError, ValueError, struct.error, zstandard.ZstdError, MemoryError) as e:
             raw.note = (
                 f"salvaged: the file ends without a summary (killed or disk full); "
-                f"kept {raw.chunks} complete chunks, {len(raw.messages)} messages, and dropped the torn end ({e})"
+                f"kept {raw.chunks} complete chunks, {raw.message_count} messages, and dropped the torn end ({e})"
             )
     if raw.complete:
         raw.note = "complete"
@@ -211,66 +271,110 @@ def read_raw(path: Path | str) -> RawArchive:
 _SLOT = re.compile(rb'"([A-Za-z0-9_]+)":( *-?[0-9]+)(?:e-([0-9]+))?(?=[,}])')
 
 
-def _fixed_columns(datas: list[bytes], names: tuple[str, ...]) -> dict[str, np.ndarray] | None:
-    """Decode equally long messages whose numbers sit in the same columns (as the console's
-    writer makes them) with numpy; None when they are not like that (then json decodes them)."""
-    first = datas[0]
-    n, length = len(datas), len(first)
+def _fixed_columns(block: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray] | None:
+    """Decode equally long messages (rows of `block`, uint8) whose numbers sit in the same
+    columns (as the console's writer makes them) with numpy; None when they are not like
+    that (then json decodes them)."""
+    n, length = block.shape
+    first = block[0].tobytes()
     slots = [(m.group(1).decode(), m.start(2), m.end(2), int(m.group(3) or 0)) for m in _SLOT.finditer(first)]
-    if not slots or any(len(d) != length for d in datas):
+    if not slots:
         return None
-    block = np.frombuffer(b"".join(datas), dtype=np.uint8).reshape(n, length)
-    fixed = np.ones(length, dtype=bool)
+    fixed = np.ones(length, dtype=np.bool_)
     for _, a, b, _ in slots:
         fixed[a:b] = False
-    if not np.all(block[:, fixed] == block[0, fixed]):
+    values = np.empty((n, len(slots)), dtype=np.int64)
+    spans = np.array([(a, b) for _, a, b, _ in slots], dtype=np.int64)
+    if not _decode_slots(block, np.nonzero(fixed)[0], spans, values):
         return None
     cols: dict[str, np.ndarray] = {}
-    for name, a, b, exp in slots:
-        chars = block[:, a:b]
-        is_digit = (chars >= 48) & (chars <= 57)
-        if not np.all(is_digit | (chars == 32) | (chars == 45)):
-            return None
-        digits = np.where(is_digit, chars - 48, 0).astype(np.int64)
-        weights = 10 ** np.arange(b - a - 1, -1, -1, dtype=np.int64)
-        value = digits @ weights * np.where((chars == 45).any(axis=1), -1, 1)
-        cols[name] = value if exp == 0 else value / 10.0**exp
+    for j, (name, _, _, exp) in enumerate(slots):
+        cols[name] = values[:, j] if exp == 0 else values[:, j] / 10.0**exp
+    return _named(cols, names, n)
+
+
+@numba.njit(cache=True)
+def _decode_slots(block: np.ndarray, fixed_cols: np.ndarray, spans: np.ndarray, out: np.ndarray) -> bool:
+    """Integers of space-padded slots [a, b) of every row into out[row, slot]; False when a row's
+    text outside the slots differs from the first row's, or a slot holds anything but digits,
+    spaces and a leading minus (then the caller decodes the JSON in general)."""
+    n = block.shape[0]
+    for i in range(n):
+        for c in fixed_cols:
+            if block[i, c] != block[0, c]:
+                return False
+        for j in range(spans.shape[0]):
+            v = np.int64(0)
+            neg = False
+            seen = False
+            for c in range(spans[j, 0], spans[j, 1]):
+                ch = block[i, c]
+                if 48 <= ch <= 57:
+                    v = v * 10 + (ch - 48)
+                    seen = True
+                elif ch == 45 and not seen and not neg:
+                    neg = True
+                elif ch != 32 or seen or neg:
+                    return False
+            if not seen:
+                return False
+            out[i, j] = -v if neg else v
+    return True
+
+
+def _named(cols: dict[str, Any], names: tuple[str, ...], n: int) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     for k in names:
         if k in _INTEGER_COLUMNS:
-            out[k] = cols[k].astype(np.int64) if k in cols else np.full(n, -1, dtype=np.int64)
+            out[k] = np.asarray(cols[k], dtype=np.int64) if k in cols else np.full(n, -1, dtype=np.int64)
         else:
-            out[k] = cols[k].astype(np.float64) if k in cols else np.full(n, np.nan)
+            out[k] = np.asarray(cols[k], dtype=np.float64) if k in cols else np.full(n, np.nan)
     return out
 
 
-def _columns(datas: list[bytes], names: tuple[str, ...]) -> dict[str, np.ndarray]:
-    if not datas:
-        return {k: np.zeros(0, dtype=np.int64 if k in _INTEGER_COLUMNS else np.float64) for k in names}
-    # Group messages by length: the console writes fixed-layout JSON, decoded with numpy.
-    by_len: dict[int, list[int]] = {}
-    for i, d in enumerate(datas):
-        by_len.setdefault(len(d), []).append(i)
-    if len(by_len) <= 8:
-        parts = []
-        for idx in by_len.values():
-            cols = _fixed_columns([datas[i] for i in idx], names)
+def _topic_messages(raw: RawArchive, topic: str) -> tuple[np.ndarray, list[tuple[MessageSegment, np.ndarray]]]:
+    """Log times and (segment, message indexes) of one topic, in file order."""
+    ids = np.array(raw.channel_ids(topic), dtype=np.int64)
+    parts = []
+    for seg in raw.segments:
+        idx = np.nonzero(np.isin(seg.channel_id, ids))[0]
+        if idx.size:
+            parts.append((seg, idx))
+    times = np.concatenate([seg.log_time_ns[idx] for seg, idx in parts]) if parts else np.zeros(0, np.int64)
+    return times, parts
+
+
+def _topic_bytes(parts: list[tuple[MessageSegment, np.ndarray]]) -> list[bytes]:
+    return [seg.buf[seg.start[i] : seg.end[i]].tobytes() for seg, idx in parts for i in idx]
+
+
+def _topic_columns(parts: list[tuple[MessageSegment, np.ndarray]], names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    n = sum(idx.size for _, idx in parts)
+    if n == 0:
+        return _named({}, names, 0)
+    lengths = np.concatenate([seg.end[idx] - seg.start[idx] for seg, idx in parts])
+    groups = np.unique(lengths)
+    if groups.size <= 8:
+        # The console writes fixed-layout JSON: gather each length group as a 2-D block and decode with numpy.
+        out = {k: np.empty(n, dtype=np.int64 if k in _INTEGER_COLUMNS else np.float64) for k in names}
+        for length in groups:
+            blocks = []
+            for seg, idx in parts:
+                sel = idx[(seg.end[idx] - seg.start[idx]) == length]
+                if sel.size:
+                    blocks.append(seg.buf[seg.start[sel][:, None] + np.arange(length)])
+            cols = _fixed_columns(np.concatenate(blocks), names)
             if cols is None:
                 break
-            parts.append((np.array(idx), cols))
+            where = lengths == length
+            for k in names:
+                out[k][where] = cols[k]
         else:
-            order = np.argsort(np.concatenate([p[0] for p in parts]), kind="stable")
-            return {k: np.concatenate([p[1][k] for p in parts])[order] for k in names}
+            return out
     # One json.loads over the whole array is much faster than one per message.
-    rows = json.loads(b"[" + b",".join(datas) + b"]")
+    rows = json.loads(b"[" + b",".join(_topic_bytes(parts)) + b"]")
     nan = float("nan")
-    cols: dict[str, np.ndarray] = {}
-    for k in names:
-        if k in _INTEGER_COLUMNS:
-            cols[k] = np.array([r.get(k, -1) for r in rows], dtype=np.int64)
-        else:
-            cols[k] = np.array([r.get(k, nan) for r in rows], dtype=np.float64)
-    return cols
+    return _named({k: [r.get(k, -1 if k in _INTEGER_COLUMNS else nan) for r in rows] for k in names}, names, n)
 
 
 def read_archive(path: Path | str) -> Archive:
@@ -278,24 +382,32 @@ def read_archive(path: Path | str) -> Archive:
 
     Raises ArchiveError with a clear message for a file that is missing or not an archive."""
     raw = read_raw(path)
-    by_topic: dict[str, list[tuple[int, bytes]]] = {}
-    topic_of = {cid: t for cid, (t, _, _) in raw.channels.items()}
-    for cid, t, d in raw.messages:
-        by_topic.setdefault(topic_of.get(cid, f"#{cid}"), []).append((t, d))
     metadata: dict[str, dict[str, str]] = {}
     for name, data in raw.metadata_records:
         metadata.setdefault(name, {}).update(data)
     attachments = {name: data for name, _, data, _ in raw.attachment_records}
-    tel = by_topic.get("/telemetry", [])
-    ref = by_topic.get("/reference", [])
+    counts: dict[str, int] = {}
+    decoded: dict[str, Any] = {}
+    start_ns, end_ns = None, 0
     try:
-        telemetry = _columns([d for _, d in tel], TELEMETRY_COLUMNS)
-        reference = _columns([d for _, d in ref], REFERENCE_COLUMNS)
-        events = [json.loads(d) for _, d in by_topic.get("/events", [])]
-        configs = [json.loads(d) for _, d in by_topic.get("/config", [])]
+        for topic in sorted({t for t, _, _ in raw.channels.values()}):
+            times, parts = _topic_messages(raw, topic)
+            counts[topic] = int(times.size)
+            if times.size:
+                start_ns = int(times.min()) if start_ns is None else min(start_ns, int(times.min()))
+                end_ns = max(end_ns, int(times.max()))
+            if topic == "/telemetry":
+                decoded[topic] = _topic_columns(parts, TELEMETRY_COLUMNS)
+            elif topic == "/reference":
+                decoded[topic] = _topic_columns(parts, REFERENCE_COLUMNS)
+            elif topic in ("/events", "/config"):
+                decoded[topic] = [json.loads(d) for d in _topic_bytes(parts)]
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ArchiveError(f"{raw.path}: a message is not valid JSON ({e})") from e
-    times = [t for _, t, _ in raw.messages]
+    telemetry = decoded.get("/telemetry") or _named({}, TELEMETRY_COLUMNS, 0)
+    reference = decoded.get("/reference") or _named({}, REFERENCE_COLUMNS, 0)
+    events = decoded.get("/events", [])
+    configs = decoded.get("/config", [])
     return Archive(
         path=raw.path,
         complete=raw.complete,
@@ -306,7 +418,7 @@ def read_archive(path: Path | str) -> Archive:
         reference=reference,
         events=events,
         configs=configs,
-        message_counts={topic: len(v) for topic, v in by_topic.items()},
-        start_ns=min(times) if times else 0,
-        end_ns=max(times) if times else 0,
+        message_counts={t: n for t, n in counts.items() if n},
+        start_ns=start_ns or 0,
+        end_ns=end_ns,
     )

@@ -8,6 +8,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("archive", help="describe or repair a session archive",
@@ -32,15 +34,18 @@ def describe(path: Path) -> dict[str, Any]:
     raw = read_raw(path)
     counts: dict[int, int] = {}
     t_min, t_max = None, 0
-    for cid, t, _ in raw.messages:
-        counts[cid] = counts.get(cid, 0) + 1
-    if raw.messages:
-        times = [t for _, t, _ in raw.messages]
-        t_min, t_max = min(times), max(times)
+    for seg in raw.segments:
+        ids, n = np.unique(seg.channel_id, return_counts=True)
+        for cid, k in zip(ids.tolist(), n.tolist()):
+            counts[cid] = counts.get(cid, 0) + k
+        if seg.log_time_ns.size:
+            lo, hi = int(seg.log_time_ns.min()), int(seg.log_time_ns.max())
+            t_min = lo if t_min is None else min(t_min, lo)
+            t_max = max(t_max, hi)
     metadata: dict[str, dict[str, str]] = {}
     for name, data in raw.metadata_records:
         metadata.setdefault(name, {}).update(data)
-    events = [json.loads(d) for cid, _, d in raw.messages if raw.channels.get(cid, ("",))[0] == "/events"]
+    events = [json.loads(d) for _, d in raw.topic_messages("/events")]
     trial_status: dict[int, str] = {}
     for ev in events:
         if ev.get("type") == "trial_end":
