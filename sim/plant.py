@@ -633,11 +633,25 @@ def initial_plant_state(p: np.ndarray, tension_n: float = 5.0, angle_rad: float 
 
 
 def retether(p: np.ndarray, x: np.ndarray, tension_n: float) -> None:
-    """Re-tie the cable end (after an untethered condition): cable at `tension_n`, node stuck."""
-    y = initial_plant_state(p, tension_n, float(x[X_TH]))
-    for k in (X_XM, X_VM, X_XN, X_STUCK, X_T1, X_T2):
-        x[k] = y[k]
-    x[X_XM] = y[X_XM]
+    """Re-tie the cable end to the arm (after an untethered condition) at `tension_n`.
+
+    The motor does not move (its encoder would see a jump); the node is placed
+    `tension_n / k_1` short of it and the tie point's cable length d(0) in p is
+    chosen so that the end segment carries `tension_n`: re-tying takes up the slack.
+    """
+    k2, k2q = p[PL_K2], p[PL_K2Q]
+    if k2q > 0.0:
+        s2 = (-k2 + math.sqrt(k2 * k2 + 4.0 * k2q * tension_n)) / (2.0 * k2q)
+    else:
+        s2 = tension_n / k2
+    xn = x[X_XM] - tension_n / p[PL_K1]
+    xe_now = float(_joint_cable(p, float(x[X_TH]))[0])
+    p[PL_D0] += (xn - s2) - xe_now
+    x[X_XE], x[X_ARM], x[X_SIN_TH] = _joint_cable(p, float(x[X_TH]))
+    x[X_XN] = xn
+    x[X_STUCK] = 1.0
+    x[X_T1] = tension_n
+    x[X_T2] = end_tension_n(xn - x[X_XE], k2, k2q)
 
 
 # ---------------------------------------------------------------- sensors

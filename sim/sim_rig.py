@@ -375,6 +375,10 @@ class SimRig(Rig):
                 experimenter_hand=(ee == "pendulum"), preview_s=2.0,
             )  # fmt: skip
             self._part_state = part.new_participant_state()
+            # a new plant: the sensors start afresh (no encoder jump, no stale IMU queue)
+            self._imu_s = sensors.new_imu_state()
+            self._lc_s = sensors.new_load_cell_state()
+            self._enc_s = sensors.new_encoder_state()
         else:
             assert self._plant_x is not None
             was_tethered = self._plant_p[plant.PL_TETHERED] != 0.0

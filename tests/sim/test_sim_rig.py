@@ -180,3 +180,21 @@ def test_a_fitted_model_keeps_the_body_and_its_state():
     rig.configure(RigConfig(controller="IF", reference_source="ga_model", ga_model=fitted, end_effector="suit"))
     np.testing.assert_array_equal(rig._plant_p, plant_before)
     assert rig.now_us() == t_before
+
+
+def test_tying_the_cable_on_after_an_unpowered_condition_takes_up_slack_without_a_jump():
+    ga = geometric_ga_model(Anthropometrics(), CableGeometry())
+    rig = opened(RigConfig(controller="unpowered", reference_source="ga_model", ga_model=ga, end_effector="suit",
+                           telemetry_rate_hz=1000), initial_angle_deg=40.0)  # fmt: skip
+    rig.arm()
+    t = np.arange(0, 3_000_000, 10_000)
+    rig.set_setpoints(Setpoints("display_angle_deg", t, np.full(t.size, 40.0)))
+    untethered = run_for(rig, 1.0)
+    assert max(abs(x.force_n) for x in untethered) < 1.0  # nothing on the load cell
+    rig.disarm()
+    rig.configure(RigConfig(controller="DF", reference_source="ga_model", ga_model=ga, end_effector="suit", telemetry_rate_hz=1000))
+    rig.arm()
+    tied = run_for(rig, 1.0)
+    assert not any(x.faults & (Fault.SPEED_LIMIT | Fault.FORCE_LIMIT) for x in tied)
+    assert abs(tied[0].cable_speed_m_s) < 0.02 and abs(tied[1].cable_speed_m_s) < 0.05  # no encoder jump
+    assert np.mean([x.force_n for x in tied[-200:]]) > 5.0  # now carrying the assistance
