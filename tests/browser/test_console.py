@@ -17,7 +17,7 @@ from matplotlib.image import imread
 
 from analysis.archive import read_archive
 from browser_pages import (
-    CHROMIUM, CHROMIUM_ARGS, SHORT_PROTOCOL, Served, body_text, choose, fill, open_page, press, state_of,
+    CHROMIUM, CHROMIUM_ARGS, SHORT_PROTOCOL, Served, body_text, choose, fill, mark_input, open_page, press, state_of,
     wait_for, wait_state,
 )  # fmt: skip
 from rig.interface import Status
@@ -121,6 +121,12 @@ def test_form_validation_messages_sit_next_to_the_field(browser, console):
         # the message is rendered directly under the height field, above the next one
         text = body_text(page)
         assert text.index("Height (m)") < text.index("height_m") < text.index("Body mass (kg)")
+        # a second tab shows the same form, message included
+        ctx2, page2 = open_page(browser, console.urls["operator dashboard"])
+        page2.get_by_role("tab", name="Participant").click()
+        wait_for(page2, lambda: page2.input_value(mark_input(page2, "Height (m)")) == "7", 10, "the same height")
+        assert "height_m" in body_text(page2)
+        ctx2.close()
         press(page, "Start session", lambda: "fix the participant form" in body_text(page), "a refusal to start")
         assert state_of(page) == "NO SESSION"
         fill(page, "Height (m)", "1.7")
