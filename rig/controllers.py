@@ -55,9 +55,9 @@ DFF reference feed-forward (`ControllerGains.dff_reference_feedforward`):
 the source's equation is ``P e + I int e + F_ff(v)`` while its text says the
 friction compensation comes "on top of DF". Default **True** (DF plus F_ff):
 without ``F_ref`` the integral alone must build up the whole force, so DFF
-would lag every change of the reference by ``~F_ref / (I * e)`` and would not
-be "DF with friction compensation" at all. False reproduces the equation as
-printed.
+would trail every change of the reference by the time the integral needs for it
+(seconds at the default I) and would not be "DF with friction compensation" at
+all. False reproduces the equation as printed.
 
 Default gains (`DEFAULT_GAINS`) were tuned on the simulated rig (`sim.plant`)
 with the bench protocols (steps 15-150 N, ramps 50 N/s) and the suit tasks:
