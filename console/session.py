@@ -199,10 +199,8 @@ class LiveBuffer:
     def snapshot(self, seconds: float | None = None) -> dict[str, np.ndarray]:
         with self._lock:
             n = min(self._n, self.capacity)
-            i = self._n % self.capacity
-            idx = (np.arange(self._n - n, self._n)) % self.capacity if n else np.zeros(0, dtype=int)
+            idx = np.arange(self._n - n, self._n) % self.capacity
             data = self._data[:, idx]
-            del i
         if seconds is not None and data.shape[1]:
             keep = data[0] >= data[0, -1] - seconds
             data = data[:, keep]
@@ -833,8 +831,8 @@ class Session:
             m["angle_rmse_deg"] = float(np.sqrt(np.mean((a[:, _ANGLE] - w.ref_values[k]) ** 2)))
         return m
 
-    def _wait_decision(self, state: SessionState, until_wall: float | None = None) -> str:
-        """Keep telemetry flowing until the operator decides (or a rest runs out)."""
+    def _wait_decision(self, state: SessionState) -> str:
+        """Keep telemetry flowing until the operator decides, or (resting) the rest runs out."""
         self._set_state(state)
         self._decision = ""
         while True:
@@ -842,7 +840,7 @@ class Session:
             d = self._decision
             if d and d != "interrupted":
                 return d
-            if until_wall is not None and self._state is state and self._rest_end_wall is not None:
+            if self._state is SessionState.resting and self._rest_end_wall is not None:
                 if time.monotonic() >= self._rest_end_wall:
                     return "elapsed"
 
@@ -890,7 +888,7 @@ class Session:
         self._rest_left_s = trial.duration_s
         status = "completed"
         while True:
-            d = self._wait_decision(SessionState.resting, until_wall=self._rest_end_wall)
+            d = self._wait_decision(SessionState.resting)
             if d in ("elapsed",):
                 break
             if d in ("skip_rest", "skip"):

@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--participant", required=True, help="pseudonymous participant code, e.g. P03 (never a name)")
     p.add_argument("--participant-number", type=int, help="participant number (drives the condition order)")
     p.add_argument("--condition", help="run only this condition (unpowered, DF, DFF, IF; several comma-separated)")
-    p.add_argument("--assistance", type=float, default=0.75, help="fraction of full gravity support, 0-1 (default 0.75)")
+    p.add_argument("--assistance", type=float, help="fraction of full gravity support, 0-1 (default: the protocol's, else 0.75)")
     p.add_argument("--seed", type=int, help="randomisation seed (default: from the protocol and participant)")
     p.add_argument("--realtime", action="store_true", help="pace the run to the wall clock (rests counted down)")
     p.add_argument("--resume", type=Path, metavar="FILE", help="continue the session of this archive from its first unfinished trial")
@@ -72,7 +72,7 @@ def _prepare(args: argparse.Namespace) -> tuple[Any, Any, Any] | int:
     from console.session import ParticipantInfo
     from rig.config import ConfigError
 
-    if not 0.0 <= args.assistance <= 1.0:
+    if args.assistance is not None and not 0.0 <= args.assistance <= 1.0:
         return _bad(f"--assistance {args.assistance:g}: accepted 0 to 1 (a fraction of full gravity support, e.g. 0.75)")
     if args.rig == "serial" and not args.port:
         return _bad("--rig serial needs --port DEV (see `exoconsole ports`)")
@@ -168,7 +168,8 @@ def _run(args: argparse.Namespace) -> int:
     except Exception as e:  # a missing device or driver is bad input: nothing ran
         return _bad(f"cannot set up the {args.rig} rig: {e}")
     try:
-        session = Session(expanded, rig, participant, args.out, realtime=args.realtime, assistance=args.assistance,
+        assistance = args.assistance if args.assistance is not None else float(getattr(protocol, "assistance", 0.75))
+        session = Session(expanded, rig, participant, args.out, realtime=args.realtime, assistance=assistance,
                           resume_from=args.resume, auto_accept_calibration=True)  # fmt: skip
     except (ConfigError, ArchiveError, ValueError) as e:
         problems = getattr(e, "problems", None) or [str(e)]

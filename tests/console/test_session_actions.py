@@ -228,3 +228,56 @@ def test_resume_carries_an_accepted_calibration_into_the_next_part(out_dir: Path
         assert "calibration-fit.json" in arc2.attachments
     else:
         assert kinds == {"geometric"}
+
+
+REST_PROTOCOL = """
+description = "two short MJT blocks with a 1 s rest between them"
+kind = "suit"
+end_effector = "suit"
+preview_s = 2.0
+
+[conditions]
+names = ["DF"]
+
+[[blocks]]
+name = "first"
+trial = "mjt"
+repetitions = 1
+rest_after_s = 1.0
+
+[blocks.reference]
+target_deg = [30]
+start_deg = 0
+peak_speed_deg_s = 84
+hold_s = 0.5
+
+[[blocks]]
+name = "second"
+trial = "mjt"
+repetitions = 1
+
+[blocks.reference]
+target_deg = [30]
+start_deg = 0
+peak_speed_deg_s = 84
+hold_s = 0.5
+"""
+
+
+def test_a_paced_rest_is_counted_down_in_real_time(tmp_path: Path, out_dir: Path) -> None:
+    path = tmp_path / "short-rest.toml"
+    path.write_text(REST_PROTOCOL)
+    expanded = load_protocol(str(path)).expand(seed=1)
+    assert [t.kind for t in expanded.trials] == ["mjt", "rest", "mjt"]
+    s = Session(expanded, SimRig(seed=1, realtime=True), ParticipantInfo("P05"), out_dir, realtime=True,
+                auto_accept_calibration=True)  # fmt: skip
+    remaining: list[float] = []
+    t = _when_state(s, SessionState.resting, lambda: remaining.append(s.rest_remaining_s))
+    assert s.run() is SessionState.finished, s.error
+    t.join()
+    arc = read_archive(s.archive_path)
+    assert trial_statuses(arc) == {0: "completed", 1: "completed", 2: "completed"}
+    rest = {e["type"]: e["t_us"] for e in arc.events if e["type"] in ("rest_start", "rest_end")}
+    assert 0.9e6 <= rest["rest_end"] - rest["rest_start"] <= 1.5e6  # rig clock, paced to the wall clock
+    assert remaining and 0.0 < remaining[0] <= 1.0
+    assert not np.any(arc.telemetry["trial_index"] == 1)  # rest samples belong to no trial
