@@ -30,6 +30,7 @@ from rig.config import RigConfig
 from rig.interface import LinkLost, LinkStats, Rig, RigError, RigInfo, Sample, Setpoints
 
 DEFAULT_BAUDRATE = 1_000_000  # USB CDC ignores it; a UART bridge must run at least ~700 kbit/s for 1 kHz telemetry
+_MAX_IN_FLIGHT = 8  # unacknowledged command frames (up to 32 kB of setpoints)
 _MAX_QUEUED_SAMPLES = 120_000  # two minutes at 1 kHz if the caller stops reading; older ones are dropped, counted
 
 
@@ -99,6 +100,8 @@ class SerialRig(Rig):
         self._queue_dropped = 0
         self._reconnects = 0
         self._commands_retried = 0
+        self._last_beat_s = 0.0
+        self._beat_gap_max_s = 0.0  # longest time between two heartbeats: near 200 ms means this process stalls
         self.fault_reports: collections.deque[wire.FaultReport] = collections.deque(maxlen=100)
         self.reconnect_report = ""  # what the device said about the time the link was down
 
@@ -209,6 +212,7 @@ class SerialRig(Rig):
                 "unknown_types": float(st.unknown_types),
                 "duplicates": float(st.duplicates),
                 "commands_retried": float(self._commands_retried),
+                "heartbeat_gap_max_ms": self._beat_gap_max_s * 1e3,
                 "host_queue_dropped": float(self._queue_dropped),
             },
         )
@@ -398,6 +402,10 @@ class SerialRig(Rig):
                         self._send_tracked(wire.Heartbeat(int(_now_s() * 1e6)))
                     except RigError:
                         pass
+                    now = _now_s()
+                    if self._last_beat_s:
+                        self._beat_gap_max_s = max(self._beat_gap_max_s, now - self._last_beat_s)
+                    self._last_beat_s = now
             elif self._opened and self._serial is not None:
                 try:
                     self._handshake(first=False)
@@ -425,26 +433,34 @@ class SerialRig(Rig):
         self._command_sequence([msg], tries)
 
     def _command_sequence(self, msgs: list, tries: int | None = None, *, while_down: bool = False) -> None:
-        """Send frames in order and wait for every ACK. A frame without a reply is
-        sent again together with every frame after it, keeping their order; the
-        link counts as lost after `tries` rounds in a row without progress."""
+        """Send frames in order and wait for every ACK, with at most
+        `_MAX_IN_FLIGHT` unacknowledged (a device has small buffers, and the
+        heartbeat must get a turn on the line). A frame without a reply is sent
+        again together with every frame after it, keeping their order; the link
+        counts as lost after `tries` rounds in a row without progress."""
         tries = self._command_tries if tries is None else tries
-        start, rounds_without_progress = 0, 0
+        start, rounds_without_progress = 0, 0  # start: the first frame not yet acknowledged
         while True:
             if not self._connected and not while_down:
                 raise LinkLost(f"serial link to {self.port} is down ({self._down_reason}); reconnecting")
-            window = [self._send_tracked(m) for m in msgs[start:]]
-            for i, pending in enumerate(window):
-                pending.done.wait(self._command_timeout_s + 0.002 * i)
+            in_flight: collections.deque[_Pending] = collections.deque()
+            next_i, progress = start, False
+            while start < len(msgs):
+                while next_i < len(msgs) and len(in_flight) < _MAX_IN_FLIGHT:
+                    in_flight.append(self._send_tracked(msgs[next_i]))
+                    next_i += 1
+                pending = in_flight.popleft()
+                pending.done.wait(self._command_timeout_s)
                 if isinstance(pending.reply, wire.Nack):
                     name = wire.MsgType(pending.mtype).name
                     raise RigError(f"the rig refused {name}: {pending.reply.reason}")
                 if pending.reply is None:
                     break
+                start += 1
+                progress = True
             else:
                 return
-            start += i
-            rounds_without_progress = 0 if i > 0 else rounds_without_progress + 1
+            rounds_without_progress = 0 if progress else rounds_without_progress + 1
             self._commands_retried += 1
             if rounds_without_progress >= tries:
                 break

@@ -58,6 +58,7 @@ class EmulatedDevice:
         name: str = "exo-emulator",
         plant_factory: Callable[[int], Rig] | None = None,
         poll_s: float = 0.002,
+        watchdog_s: float = WATCHDOG_S,
         keep_sent: bool = False,
     ) -> None:
         for label, f in (("corrupt_fraction", corrupt_fraction), ("corrupt_host_fraction", corrupt_host_fraction)):
@@ -70,6 +71,9 @@ class EmulatedDevice:
         self.name = name
         self._plant_factory = plant_factory or _default_plant_factory
         self._poll_s = poll_s
+        # The protocol's 200 ms by default. Tests that are not about the watchdog may
+        # relax it: on a loaded machine a host process can be descheduled that long.
+        self._watchdog_s = watchdog_s
         self._rng = np.random.default_rng([seed, 0x5EED])
         self._dir = Path(tempfile.mkdtemp(prefix="exoconsole-emu-"))
         self.path = str(self._dir / "ttyEMU0")
@@ -86,7 +90,8 @@ class EmulatedDevice:
         # what a test or the CLI may read
         self.sent_samples: dict[int, Sample] | None = {} if keep_sent else None
         self.last_sample: Sample | None = None
-        self.counters = {"frames_in": 0, "frames_out": 0, "telemetry_dropped": 0, "watchdog_trips": 0, "resets": 0}
+        self.counters = {"frames_in": 0, "frames_out": 0, "telemetry_dropped": 0, "watchdog_trips": 0, "resets": 0,
+                         "host_gap_max_ms": 0}
         self._warm_up()
         self._boot()
 
@@ -250,9 +255,9 @@ class EmulatedDevice:
 
     def _step_plant(self) -> None:
         samples = self._plant.samples(timeout_s=0.0)
-        if self._host_connected and time.monotonic() - self._last_host_frame_s > WATCHDOG_S:
+        if self._host_connected and time.monotonic() - self._last_host_frame_s > self._watchdog_s:
             self._drain_input()  # judge by what is on the wire, not by when this thread got to read it
-            if self._host_connected and time.monotonic() - self._last_host_frame_s > WATCHDOG_S:
+            if self._host_connected and time.monotonic() - self._last_host_frame_s > self._watchdog_s:
                 self._trip_watchdog()
         for s in samples:
             faults = s.faults | int(self._latched)
@@ -320,7 +325,9 @@ class EmulatedDevice:
         if not self._host_connected:
             self._nack(mtype, seq, wire.NackReason.BAD_STATE, "no HELLO since power-up or since the watchdog fired")
             return
-        self._last_host_frame_s = time.monotonic()
+        now = time.monotonic()
+        self.counters["host_gap_max_ms"] = max(self.counters["host_gap_max_ms"], int((now - self._last_host_frame_s) * 1e3))
+        self._last_host_frame_s = now
         try:
             if isinstance(msg, wire.Configure):
                 try:

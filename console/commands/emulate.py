@@ -85,5 +85,5 @@ def _run(args: argparse.Namespace) -> int:
         device.stop()
         c = device.counters
         print(f"served: frames in {c['frames_in']}, out {c['frames_out']}, telemetry dropped {c['telemetry_dropped']}, "
-              f"watchdog trips {c['watchdog_trips']}, resets {c['resets']}", flush=True)  # fmt: skip
+              f"watchdog trips {c['watchdog_trips']}, resets {c['resets']}, longest gap between host frames {c['host_gap_max_ms']} ms", flush=True)  # fmt: skip
     return 0

@@ -18,7 +18,7 @@ import numpy as np
 
 from rig import wire
 from rig.config import RigConfig
-from rig.interface import Sample, Setpoints
+from rig.interface import LinkLost, Sample, Setpoints
 from rig.serial_rig import SerialRig
 
 DURATION_S = float(sys.argv[1]) if len(sys.argv) > 1 else 60.0  # the issue asks for 60 s
@@ -42,17 +42,27 @@ def bench_link() -> None:
             n, first_seq, last_seq, rtts_ms = 0, None, None, []
             end = time.monotonic() + DURATION_S
             next_cmd = time.monotonic()
+            link_losses = 0
             while time.monotonic() < end:
-                for s in rig.samples(0.02):
-                    first_seq = s.seq if first_seq is None else first_seq
-                    last_seq = s.seq
-                    n += 1
-                if time.monotonic() >= next_cmd:
-                    next_cmd += 0.1
-                    now = rig.now_us() + 50_000
-                    t0 = time.perf_counter()
-                    rig.set_setpoints(Setpoints("display_angle_deg", np.array([now]), np.array([10.0])))
-                    rtts_ms.append((time.perf_counter() - t0) * 1e3)
+                try:
+                    for s in rig.samples(0.02):
+                        first_seq = s.seq if first_seq is None else first_seq
+                        last_seq = s.seq
+                        n += 1
+                    if time.monotonic() >= next_cmd:
+                        next_cmd += 0.1
+                        now = rig.now_us() + 50_000
+                        t0 = time.perf_counter()
+                        rig.set_setpoints(Setpoints("display_angle_deg", np.array([now]), np.array([10.0])))
+                        rtts_ms.append((time.perf_counter() - t0) * 1e3)
+                except LinkLost as exc:
+                    # Keep measuring: the samples missed while the link was down count as lost.
+                    link_losses += 1
+                    print(f"# link lost at {DURATION_S - (end - time.monotonic()):.1f} s: {exc}", flush=True)
+                    while not rig.link_stats().connected and time.monotonic() < end:
+                        time.sleep(0.05)
+                    if rig.link_stats().connected:
+                        rig.arm()
             stats = rig.link_stats()
             rig.disarm()
         expected = (last_seq - first_seq + 1) if first_seq is not None else int(DURATION_S * 1000)
@@ -63,6 +73,8 @@ def bench_link() -> None:
         print(f"serial_rtt_median_ms: {np.median(rtts_ms):.2f}")
         print(f"serial_heartbeat_rtt_p99_ms: {stats.extra['rtt_p99_ms']:.2f}")
         print(f"serial_crc_errors: {stats.crc_errors}")
+        print(f"serial_link_losses: {link_losses}")
+        print(f"serial_heartbeat_gap_max_ms: {stats.extra['heartbeat_gap_max_ms']:.1f}")
         print(f"serial_telemetry_samples: {n}")
     finally:
         emu.terminate()

@@ -20,11 +20,14 @@ from sim.emulator import EmulatedDevice
 
 pytestmark = pytest.mark.timeout(60)
 CONFIG = RigConfig(controller="DF", telemetry_rate_hz=1000, end_effector="fixed")
+# The device's watchdog is the protocol's 200 ms in the watchdog tests (tests/sim/test_emulator.py);
+# here a host process descheduled that long on a loaded machine must not fail a test about something else.
+RELAXED_WATCHDOG_S = 1.0
 
 
 @pytest.fixture
 def device() -> Iterator[EmulatedDevice]:
-    with EmulatedDevice(seed=3, keep_sent=True) as dev:
+    with EmulatedDevice(seed=3, keep_sent=True, watchdog_s=RELAXED_WATCHDOG_S) as dev:
         yield dev
 
 
@@ -88,7 +91,7 @@ def _arm_with_force(rig: SerialRig, force_n: float = 40.0) -> None:
 
 def _device_safe(device: EmulatedDevice) -> bool:
     s = device.last_sample
-    return s is not None and not s.status & Status.ARMED
+    return s is not None and (not s.status & Status.ARMED or bool(s.status & (Status.ESTOP | Status.SAFE_STATE)))
 
 
 def test_handshake_reports_the_device(rig: SerialRig) -> None:
@@ -152,7 +155,7 @@ def test_a_missing_port_and_a_mute_port_are_clear_errors(tmp_path) -> None:
 def test_unplug_mid_trial_is_safe_told_and_recovers(rig: SerialRig, device: EmulatedDevice) -> None:
     _arm_with_force(rig)
     before = _collect(rig, 0.3)
-    assert before[-1].status & Status.ARMED
+    assert before[-1].status & Status.ARMED and not _device_safe(device)
     device.unplug()
     lost = _until_link_lost(rig)
     assert "lost" in str(lost) and not rig.link_stats().connected
@@ -173,6 +176,7 @@ def test_unplug_mid_trial_is_safe_told_and_recovers(rig: SerialRig, device: Emul
 def test_a_silent_device_is_detected_and_stopped(rig: SerialRig, device: EmulatedDevice) -> None:
     _arm_with_force(rig)
     _collect(rig, 0.2)
+    assert not _device_safe(device)
     device.set_silent(True)
     lost = _until_link_lost(rig)
     assert "silent" in str(lost)
@@ -197,7 +201,7 @@ def test_a_device_reset_is_reported_and_the_rig_reconfigured(rig: SerialRig, dev
 
 
 def test_one_percent_corrupted_bytes_lose_frames_but_accept_no_bad_one() -> None:
-    with EmulatedDevice(seed=5, corrupt_fraction=0.01, keep_sent=True) as dev, SerialRig(dev.path) as rig:
+    with EmulatedDevice(seed=5, corrupt_fraction=0.01, keep_sent=True, watchdog_s=RELAXED_WATCHDOG_S) as dev, SerialRig(dev.path) as rig:
         _arm_with_force(rig)
         samples = _collect(rig, 2.0)
         stats = rig.link_stats()
@@ -207,7 +211,7 @@ def test_one_percent_corrupted_bytes_lose_frames_but_accept_no_bad_one() -> None
 
 
 def test_small_commands_get_through_one_percent_corruption_towards_the_device() -> None:
-    with EmulatedDevice(seed=6, corrupt_host_fraction=0.01) as dev, SerialRig(dev.path) as rig:
+    with EmulatedDevice(seed=6, corrupt_host_fraction=0.01, watchdog_s=RELAXED_WATCHDOG_S) as dev, SerialRig(dev.path) as rig:
         try:
             rig.configure(CONFIG)  # 400 bytes of JSON: may well not get through
         except LinkLost:

@@ -107,9 +107,9 @@ def test_hello_configure_and_telemetry_at_the_configured_rate(host: Host) -> Non
     ack = host.reply_to(host.send(wire.Configure(RigConfig(telemetry_rate_hz=500).to_dict())))
     assert isinstance(ack, wire.Ack) and ack.acked_type == wire.MsgType.CONFIGURE
     frames = []
-    for _ in range(10):  # keep the watchdog fed while counting
+    for _ in range(20):  # keep the watchdog fed while counting
         host.send(wire.Heartbeat(0))
-        frames += host.read(0.1)
+        frames += host.read(0.05)
     ts = np.array([f.message.t_us for f in frames if isinstance(f.message, Sample)])
     assert ts.size > 100
     assert np.all(np.diff(ts) == 2000)  # 500 Hz on the rig clock, none lost
@@ -158,7 +158,7 @@ def _step_setpoints(arm_t_us: int) -> Setpoints:
 
 def test_a_run_over_the_wire_matches_the_in_process_sim() -> None:
     seed = 11
-    with EmulatedDevice(seed=seed) as dev, SerialRig(dev.path) as rig:
+    with EmulatedDevice(seed=seed, watchdog_s=1.0) as dev, SerialRig(dev.path) as rig:
         rig.configure(CONFIG)
         rig.arm()
         serial: list[Sample] = []
@@ -251,7 +251,7 @@ def test_a_protocol_run_over_the_serial_link_matches_the_sim(tmp_path: Path) -> 
     common = ("--protocol", str(protocol), "--participant", "T01", "--seed", "4")
     r = _run_cli("run", "--rig", "sim", *common, "--out", str(tmp_path / "sim"))
     assert r.returncode == 0, r.stderr
-    with EmulatedDevice(seed=4) as dev:
+    with EmulatedDevice(seed=4, watchdog_s=1.0) as dev:  # relaxed: a loaded machine may stall the CLI 200 ms
         r = _run_cli("run", "--rig", "serial", "--port", dev.path, *common, "--out", str(tmp_path / "serial"))
     assert r.returncode == 0, r.stderr
     in_process, over_wire = _ramp_rmse_n(tmp_path / "sim"), _ramp_rmse_n(tmp_path / "serial")
