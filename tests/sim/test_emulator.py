@@ -237,12 +237,19 @@ def _run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "console.cli", *args], capture_output=True, text=True, timeout=120)
 
 
-def _ramp_rmse_n(out: Path) -> float:
-    r = _run_cli("analyze", "--json", *map(str, out.glob("*.mcap")))
+def _ramp_rmse_n(*outs: Path) -> list[float]:
+    """The ramp RMSE of the one trial archived in each folder (one `analyze` call for all)."""
+    files = [next(out.glob("*.mcap")) for out in outs]
+    r = _run_cli("analyze", "--json", *map(str, files))
     assert r.returncode == 0, r.stderr
-    (trial,) = json.loads(r.stdout)["trials"]
-    assert trial["status"] == "completed"
-    return float(trial["metrics"]["ramp_rmse_n"])
+    report = json.loads(r.stdout)
+    session_of = {Path(s["path"]).resolve(): s["session"] for s in report["sessions"]}
+    rmse = []
+    for f in files:
+        (trial,) = [t for t in report["trials"] if t["session"] == session_of[f.resolve()]]
+        assert trial["status"] == "completed"
+        rmse.append(float(trial["metrics"]["ramp_rmse_n"]))
+    return rmse
 
 
 def test_a_protocol_run_over_the_serial_link_matches_the_sim(tmp_path: Path) -> None:
@@ -254,5 +261,5 @@ def test_a_protocol_run_over_the_serial_link_matches_the_sim(tmp_path: Path) -> 
     with EmulatedDevice(seed=4, watchdog_s=1.0) as dev:  # relaxed: a loaded machine may stall the CLI 200 ms
         r = _run_cli("run", "--rig", "serial", "--port", dev.path, *common, "--out", str(tmp_path / "serial"))
     assert r.returncode == 0, r.stderr
-    in_process, over_wire = _ramp_rmse_n(tmp_path / "sim"), _ramp_rmse_n(tmp_path / "serial")
+    in_process, over_wire = _ramp_rmse_n(tmp_path / "sim", tmp_path / "serial")
     assert abs(over_wire - in_process) <= RAMP_RMSE_TOLERANCE * in_process, (over_wire, in_process)
