@@ -12,8 +12,10 @@ drops to its safe state by itself (its 200 ms heartbeat watchdog). Here:
 `LinkLost` once for each loss (and on every call while the link is still
 down), and commands raise `LinkLost` while it is down. When the device is back
 the handshake is repeated and the last configuration is sent again, but the
-rig is **not** re-armed: the caller decides (`arm()`), which also clears the
-latched `HEARTBEAT_LOST` / `DEVICE_RESET` faults the device then reports.
+rig is **not** re-armed: the caller decides (`arm()`). What the device says
+about the time it was alone (its watchdog fired while armed, it restarted) is
+in `reconnect_report`; its telemetry after the reconnect carries no stale
+`HEARTBEAT_LOST`.
 """
 from __future__ import annotations
 

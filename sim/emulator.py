@@ -293,11 +293,12 @@ class EmulatedDevice:
         self._host_connected = False
         self._watchdog_fired = True
         self._was_armed_when_fired = self._armed
-        self._latched |= Fault.HEARTBEAT_LOST
         self.counters["watchdog_trips"] += 1
         self._plant.disarm()
-        self._send(wire.FaultReport(self._plant.now_us(), int(self._latched), int(Status.SAFE_STATE),
-                                    "no host heartbeat for 200 ms: motor disabled"))  # fmt: skip
+        if self._armed:  # losing a host while disarmed is no fault: nothing had to be made safe
+            self._latched |= Fault.HEARTBEAT_LOST
+            self._send(wire.FaultReport(self._plant.now_us(), int(self._latched), int(Status.SAFE_STATE),
+                                        "no host heartbeat for 200 ms: motor disabled"))  # fmt: skip
 
     def _receive(self, data: bytes) -> None:
         if not data:
@@ -318,9 +319,11 @@ class EmulatedDevice:
                            f"device speaks protocol {self.protocol_version[0]}.{self.protocol_version[1]}, "
                            f"host asked for {msg.major}.{msg.minor}")  # fmt: skip
                 return
+            # Reported in this HELLO; from now on a host is listening again.
             self._host_connected = True
             self._last_host_frame_s = time.monotonic()
             self._watchdog_fired = self._was_armed_when_fired = False
+            self._latched &= ~Fault.HEARTBEAT_LOST
             return
         if not self._host_connected:
             self._nack(mtype, seq, wire.NackReason.BAD_STATE, "no HELLO since power-up or since the watchdog fired")

@@ -167,10 +167,10 @@ def test_unplug_mid_trial_is_safe_told_and_recovers(rig: SerialRig, device: Emul
     assert rig.link_stats().reconnects == 1
     assert "watchdog fired while armed" in rig.reconnect_report
     assert not after[-1].status & Status.ARMED  # not re-armed behind the caller's back
-    assert after[-1].faults & Fault.HEARTBEAT_LOST  # latched until the caller arms again
+    assert not after[-1].faults & Fault.HEARTBEAT_LOST  # told once, in the HELLO; the telemetry is clean again
     assert after[-1].status & Status.CONFIGURED  # the configuration was sent again
     rig.arm()
-    assert _until(lambda: any(s.status & Status.ARMED and not s.faults & Fault.HEARTBEAT_LOST for s in rig.samples(0.05)))
+    assert _until(lambda: any(s.status & Status.ARMED for s in rig.samples(0.05)))
 
 
 def test_a_silent_device_is_detected_and_stopped(rig: SerialRig, device: EmulatedDevice) -> None:

@@ -128,7 +128,16 @@ def test_the_watchdog_drops_to_safe_state_and_reports_it_on_reconnect(host: Host
     assert hello.flags & wire.HELLO_FLAG_WATCHDOG_FIRED and hello.flags & wire.HELLO_FLAG_WAS_ARMED
     assert hello.faults & Fault.HEARTBEAT_LOST
     samples = [f.message for f in host.read(0.1) if isinstance(f.message, Sample)]
-    assert samples and not samples[-1].status & Status.ARMED and samples[-1].faults & Fault.HEARTBEAT_LOST
+    assert samples and not samples[-1].status & Status.ARMED and not samples[-1].faults & Fault.HEARTBEAT_LOST
+
+
+def test_a_host_that_leaves_while_disarmed_leaves_no_fault(host: Host) -> None:
+    host.hello()
+    host.reply_to(host.send(wire.Configure(RigConfig().to_dict())))
+    host.read(0.5)  # the host goes away while disarmed
+    hello = host.hello()
+    assert hello.flags & wire.HELLO_FLAG_WATCHDOG_FIRED and not hello.flags & wire.HELLO_FLAG_WAS_ARMED
+    assert hello.faults == 0
 
 
 def test_display_angle_setpoints_reach_the_plant(host: Host) -> None:
