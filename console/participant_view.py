@@ -98,10 +98,10 @@ def _polyline(x: np.ndarray, y: np.ndarray) -> str:
 
 
 def _layer_open(element_id: str, z: int, background: str, attrs: str = "") -> str:
-    # each layer is its own compositing layer, so a new frame repaints only the moving parts
+    # (no will-change: an own compositing layer per overlay measured slower with software compositing)
     return (
         f'<div id="{element_id}" {attrs}style="position:fixed;inset:0;z-index:{z};background:{background};'
-        f'will-change:transform;pointer-events:none">'
+        f'pointer-events:none">'
         f'<svg xmlns="http://www.w3.org/2000/svg" viewBox="0 0 {WIDTH} {HEIGHT}" preserveAspectRatio="xMidYMid meet" '
         f'style="width:100vw;height:100vh;display:block;font-family:DejaVu Sans,Arial,sans-serif">'
     )
