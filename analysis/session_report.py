@@ -41,7 +41,13 @@ from analysis.archive import Archive, ArchiveError, read_archive
 
 RATE_HZ = signals.ANALYSIS_RATE_HZ
 BASELINE_WINDOW_S = 0.25  # measured force this long before a step's onset is its baseline
-LAG_SEARCH_S = 1.0  # cross-correlation lags searched within +-1 s
+LAG_SEARCH_S = 1.0  # cross-correlation lags searched within +-1 s ...
+
+
+def lag_search_s(frequency_hz: float) -> float:
+    """... and within half a period of a sine: a periodic signal's correlation peaks repeat every
+    period, so only +-T/2 names its lag without ambiguity."""
+    return min(LAG_SEARCH_S, 0.5 / frequency_hz) if frequency_hz > 0 else LAG_SEARCH_S
 ANALYSED_KINDS = ("step", "ramp", "force_sine", "pendulum", "mjt", "sine")
 # The zero-phase filter spreads the fall at a step's end about this far back into the hold,
 # so the hold's last samples are left out of the step metrics.
@@ -232,7 +238,7 @@ def _force_sine(data: _TrialData, params: Mapping[str, Any]) -> dict[str, Any]:
     neg, pos = m.normalised_force_error_pct(data.force_n, ref)
     out.update(force_error_neg_pct=neg, force_error_pos_pct=pos)
     if data.t_s.size >= 8:
-        out["lag_s"] = m.cross_correlation_lag_s(ref, data.force_n, RATE_HZ, LAG_SEARCH_S)
+        out["lag_s"] = m.cross_correlation_lag_s(ref, data.force_n, RATE_HZ, lag_search_s(f_hz))
     return out
 
 
@@ -295,7 +301,7 @@ def _sine(data: _TrialData, params: Mapping[str, Any], with_force: bool) -> dict
         neg, pos = m.normalised_force_error_pct(data.force_n, data.force_ref_n)
         out.update(force_error_neg_pct=neg, force_error_pos_pct=pos)
         if data.t_s.size >= 8:
-            out["lag_s"] = m.cross_correlation_lag_s(data.force_ref_n, data.force_n, RATE_HZ, LAG_SEARCH_S)
+            out["lag_s"] = m.cross_correlation_lag_s(data.force_ref_n, data.force_n, RATE_HZ, lag_search_s(f_hz))
     return out
 
 
