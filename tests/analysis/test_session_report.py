@@ -161,3 +161,14 @@ def test_an_interrupted_trial_is_measured_on_the_attempt_that_completed(tmp_path
     res = analyse_archive(arc)
     assert len(res.trials) == 1
     assert res.trials[0].metrics["angle_rmse_deg"] < 1.0  # the 1-deg attempt, not the 10-deg one
+
+
+def test_sine_lag_is_searched_within_half_a_period() -> None:
+    from analysis import metrics
+    from analysis.session_report import RATE_HZ, lag_search_s
+
+    t = np.arange(0, 20, 1 / RATE_HZ)
+    f = 2.0  # period 0.5 s: the correlation also peaks at 0.1 - 0.5 and 0.1 + 0.5 s
+    ref, meas = np.sin(2 * np.pi * f * t), np.sin(2 * np.pi * f * (t - 0.1))
+    assert lag_search_s(f) == 0.25 and lag_search_s(0.1) == 1.0
+    assert metrics.cross_correlation_lag_s(ref, meas, RATE_HZ, lag_search_s(f)) == pytest.approx(0.1, abs=1e-3)
