@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-SIM_CHUNK_S = 0.25  # unpaced sim: simulated time per samples() call; larger batches cost less per sample
+SIM_CHUNK_S = 1.0  # unpaced sim: simulated time per samples() call; larger batches cost less per sample (measured best)
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -24,7 +24,7 @@ def _run(name: str, out_dir: Path, max_s: float = 150.0) -> tuple[Session, objec
     expanded = shortened(protocol.expand(participant_number=1, seed=7, conditions=condition), max_s)
     if name == "suit-study":
         expanded = protocol.expand(participant_number=1, seed=7, conditions=["DF"])  # the whole protocol, one condition
-    session = Session(expanded, SimRig(seed=7, chunk_s=0.25), ParticipantInfo("P01", number=1), out_dir,
+    session = Session(expanded, SimRig(seed=7, chunk_s=1.0), ParticipantInfo("P01", number=1), out_dir,
                       realtime=False, auto_accept_calibration=True)  # fmt: skip
     return session, expanded
 

@@ -20,7 +20,7 @@ from protocols import load_protocol
 from sim import SimRig
 
 ROOT = Path(__file__).resolve().parents[2]
-SIM_CHUNK_S = 0.25  # as `exoconsole run` uses unpaced
+SIM_CHUNK_S = 1.0  # as `exoconsole run` uses unpaced
 
 
 def main() -> int:
