@@ -213,16 +213,17 @@ def _cue_svg(frame: ViewFrame) -> str:
     return "".join(out)
 
 
-def backdrop_key(frame: ViewFrame) -> tuple[str, float]:
+def backdrop_key(frame: ViewFrame) -> tuple[str, float, str, str]:
     """What the backdrop depends on: it is resent only when this changes."""
-    return ("cue" if frame.cue is not None else frame.mode, frame.preview_s)
+    return ("cue" if frame.cue is not None else frame.mode, frame.preview_s, frame.header, frame.hint)
 
 
 def render_backdrop(frame: ViewFrame) -> str:
-    """The still part of the screen (background, grid, labels, torso), behind `render_html`."""
-    kind, preview_s = backdrop_key(frame)
+    """The still part of the screen (background, grid, labels, torso, the trial's header),
+    behind `render_html`; text is costly to paint, so none of it is redrawn per frame."""
+    kind, preview_s, _, _ = backdrop_key(frame)
     body = "" if kind == "cue" else _avatar_backdrop_svg() if kind == "avatar" else _trace_backdrop_svg(preview_s)
-    return _layer_open("exo-backdrop", 9999, BACKGROUND) + body + "</svg></div>"
+    return _layer_open("exo-backdrop", 9999, BACKGROUND) + _header(frame) + body + "</svg></div>"
 
 
 def render_html(frame: ViewFrame) -> str:
@@ -235,7 +236,7 @@ def render_html(frame: ViewFrame) -> str:
         body = _trace_svg(frame)
     attrs = (f'data-mode="{frame.mode}" data-sample-wall-ms="{frame.sample_wall_ms:.3f}" '
              f'data-sent-wall-ms="{frame.sent_wall_ms:.3f}" ')
-    return _layer_open("exo-participant", 10000, "transparent", attrs) + _header(frame) + body + "</svg></div>"
+    return _layer_open("exo-participant", 10000, "transparent", attrs) + body + "</svg></div>"
 
 
 def _mmss(seconds: float) -> str:
