@@ -13,7 +13,9 @@ access-token field until it has entered the token printed in the terminal.
 """
 from __future__ import annotations
 
+import contextlib
 import hmac
+import io
 import json
 import math
 import threading
@@ -415,7 +417,8 @@ class Dashboard:
         self._cal_image: Any = None
         self._cal_text = "No calibration yet: it runs as the session's first trial."
         self._revalidate()
-        self.server = viser.ViserServer(host=host, port=port, label="exoconsole operator", verbose=False)
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner of its own; serve prints the URLs
+            self.server = viser.ViserServer(host=host, port=port, label="exoconsole operator", verbose=False)
         self.server.scene.world_axes.visible = False
         self.server.on_client_connect(self._connect)
         self.server.on_client_disconnect(self._disconnect)

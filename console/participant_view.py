@@ -21,6 +21,8 @@ measure sample-to-paint latency (`tests/perf/bench_view.py`).
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import dataclasses
 import html
 import math
@@ -346,7 +348,8 @@ class ParticipantView:
         self._get_session = get_session
         self._mode: ViewMode = "trace"
         self._builder = FrameBuilder()
-        self.server = viser.ViserServer(host=host, port=port, label="exoconsole participant", verbose=False)
+        with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner of its own; serve prints the URLs
+            self.server = viser.ViserServer(host=host, port=port, label="exoconsole participant", verbose=False)
         self.server.scene.world_axes.visible = False
         self.server.gui.configure_theme(dark_mode=True, show_logo=False, show_share_button=False, control_width="small")
         self.server.gui.set_panel_label(None)

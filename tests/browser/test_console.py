@@ -228,7 +228,14 @@ def test_estop_mid_trial_reaches_the_safe_state(browser, console):
     try:
         fill_participant(op, "P02")
         start_short_protocol(op)
-        time.sleep(3.0)  # inside the calibration sweep, motor armed
+        # A gains change during the run asks first, then is logged.
+        op.get_by_role("tab", name="Assistance").click()
+        choose(op, "Condition", "DF")
+        fill(op, "P", "2.5")
+        time.sleep(0.3)
+        press(op, "Apply gains", lambda: "Change DF gains" in body_text(op), "a confirmation")
+        press(op, "Confirm", lambda: "Change DF gains" not in body_text(op), "the confirmation to close")
+        time.sleep(2.0)  # inside the calibration sweep, motor armed
         op.get_by_role("button", name="EMERGENCY STOP").click()  # one click, no retry: it must act on it
         wait_state(op, ("PAUSED", "ABORTED", "FAULTED"), 10)
         time.sleep(0.5)
@@ -238,6 +245,9 @@ def test_estop_mid_trial_reaches_the_safe_state(browser, console):
     finally:
         octx.close()
     arch = read_archive(path)
+    gains = [e for e in arch.events if e["type"] == "operator_action" and e["detail"]["action"] == "set_gains"]
+    assert len(gains) == 1 and gains[0]["detail"]["value"]["condition"] == "DF", gains
+    assert gains[0]["detail"]["value"]["p"] == pytest.approx(2.5)
     stops = [e for e in arch.events if e["type"] == "estop"]
     assert stops and stops[0]["source"] == "operator", [e["type"] for e in arch.events]
     t_us, status = arch.telemetry["t_us"], arch.telemetry["status"].astype(int)
