@@ -200,6 +200,10 @@ def _run(args: argparse.Namespace) -> int:
         if progress:
             progress.start()
         state = session.run()
+    except Exception as e:  # a bug: the session closed the archive and made the rig safe on the way out
+        print(f"exoconsole run: internal error {type(e).__name__}: {e}; the archive {session.archive_path} was closed",
+              file=sys.stderr)  # fmt: skip
+        return 1
     finally:
         if progress:
             progress.stop()
