@@ -271,22 +271,28 @@ def read_raw(path: Path | str) -> RawArchive:
 _SLOT = re.compile(rb'"([A-Za-z0-9_]+)":( *-?[0-9]+)(?:e-([0-9]+))?(?=[,}])')
 
 
-def _fixed_columns(block: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray] | None:
-    """Decode equally long messages (rows of `block`, uint8) whose numbers sit in the same
-    columns (as the console's writer makes them) with numpy; None when they are not like
-    that (then json decodes them)."""
-    n, length = block.shape
-    first = block[0].tobytes()
+def _fixed_columns(sources: list[tuple[np.ndarray, np.ndarray]], length: int, names: tuple[str, ...]) -> dict[str, np.ndarray] | None:
+    """Decode messages of `length` bytes whose numbers sit in the same columns (as the console's
+    writer makes them), in place in their chunks' bytes: `sources` = (chunk buffer, message
+    data starts). None when they are not like that (then json decodes them)."""
+    buf0, starts0 = sources[0]
+    first = buf0[starts0[0] : starts0[0] + length].tobytes()
     slots = [(m.group(1).decode(), m.start(2), m.end(2), int(m.group(3) or 0)) for m in _SLOT.finditer(first)]
     if not slots:
         return None
     fixed = np.ones(length, dtype=np.bool_)
     for _, a, b, _ in slots:
         fixed[a:b] = False
-    values = np.empty((n, len(slots)), dtype=np.int64)
+    fixed_cols = np.nonzero(fixed)[0]
+    template = np.frombuffer(first, dtype=np.uint8)
     spans = np.array([(a, b) for _, a, b, _ in slots], dtype=np.int64)
-    if not _decode_slots(block, np.nonzero(fixed)[0], spans, values):
-        return None
+    n = sum(len(st) for _, st in sources)
+    values = np.empty((n, len(slots)), dtype=np.int64)
+    row = 0
+    for buf, starts in sources:
+        if not _decode_slots(buf, starts, template, fixed_cols, spans, values[row : row + len(starts)]):
+            return None
+        row += len(starts)
     cols: dict[str, np.ndarray] = {}
     for j, (name, _, _, exp) in enumerate(slots):
         cols[name] = values[:, j] if exp == 0 else values[:, j] / 10.0**exp
@@ -294,21 +300,23 @@ def _fixed_columns(block: np.ndarray, names: tuple[str, ...]) -> dict[str, np.nd
 
 
 @numba.njit(cache=True)
-def _decode_slots(block: np.ndarray, fixed_cols: np.ndarray, spans: np.ndarray, out: np.ndarray) -> bool:
-    """Integers of space-padded slots [a, b) of every row into out[row, slot]; False when a row's
-    text outside the slots differs from the first row's, or a slot holds anything but digits,
-    spaces and a leading minus (then the caller decodes the JSON in general)."""
-    n = block.shape[0]
-    for i in range(n):
+def _decode_slots(buf: np.ndarray, starts: np.ndarray, template: np.ndarray, fixed_cols: np.ndarray,
+                  spans: np.ndarray, out: np.ndarray) -> bool:  # fmt: skip
+    """Integers of the space-padded slots [a, b) of each message (data at buf[starts[i]:]) into
+    out[i, slot]; False when a message's text outside the slots differs from `template`, or a
+    slot holds anything but digits, spaces and a leading minus (then the caller decodes the
+    JSON in general)."""
+    for i in range(starts.size):
+        s0 = starts[i]
         for c in fixed_cols:
-            if block[i, c] != block[0, c]:
+            if buf[s0 + c] != template[c]:
                 return False
         for j in range(spans.shape[0]):
             v = np.int64(0)
             neg = False
             seen = False
             for c in range(spans[j, 0], spans[j, 1]):
-                ch = block[i, c]
+                ch = buf[s0 + c]
                 if 48 <= ch <= 57:
                     v = v * 10 + (ch - 48)
                     seen = True
@@ -355,15 +363,15 @@ def _topic_columns(parts: list[tuple[MessageSegment, np.ndarray]], names: tuple[
     lengths = np.concatenate([seg.end[idx] - seg.start[idx] for seg, idx in parts])
     groups = np.unique(lengths)
     if groups.size <= 8:
-        # The console writes fixed-layout JSON: gather each length group as a 2-D block and decode with numpy.
+        # The console writes fixed-layout JSON: decode each length group in place (numba).
         out = {k: np.empty(n, dtype=np.int64 if k in _INTEGER_COLUMNS else np.float64) for k in names}
         for length in groups:
-            blocks = []
+            sources = []
             for seg, idx in parts:
                 sel = idx[(seg.end[idx] - seg.start[idx]) == length]
                 if sel.size:
-                    blocks.append(seg.buf[seg.start[sel][:, None] + np.arange(length)])
-            cols = _fixed_columns(np.concatenate(blocks), names)
+                    sources.append((seg.buf, seg.start[sel]))
+            cols = _fixed_columns(sources, int(length), names)
             if cols is None:
                 break
             where = lengths == length
