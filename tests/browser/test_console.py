@@ -6,8 +6,11 @@ from "no session running"); the token test starts its own on a non-loopback bind
 """
 from __future__ import annotations
 
+import os
 import re
 import shutil
+import signal
+import subprocess
 import time
 from pathlib import Path
 
@@ -17,7 +20,7 @@ from matplotlib.image import imread
 
 from analysis.archive import read_archive
 from browser_pages import (
-    CHROMIUM, CHROMIUM_ARGS, SHORT_PROTOCOL, Served, body_text, choose, fill, mark_input, open_page, press, state_of,
+    CHROMIUM, CHROMIUM_ARGS, SHORT_PROTOCOL, Served, body_text, choose, exoconsole_command, fill, mark_input, open_page, press, state_of,
     wait_for, wait_state,
 )  # fmt: skip
 from rig.interface import Status
@@ -288,3 +291,33 @@ def test_operator_controls_need_the_token_beyond_loopback(browser, tmp_path, pro
     finally:
         assert served.stop() == 0
     shutil.rmtree(tmp_path / "out", ignore_errors=True)
+
+
+def test_serial_rig_on_the_emulated_device(browser, tmp_path, protocols_dir):
+    emu = subprocess.Popen([*exoconsole_command(), "emulate"], stdout=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        m = re.search(r"(/\S+ttyEMU\d+)", emu.stdout.readline())
+        assert m, "the emulator printed no device"
+        served = Served(tmp_path / "out", protocols_dir, "--rig", "serial", "--port", m.group(1))
+        try:
+            ctx, op = open_page(browser, served.urls["operator dashboard"])
+            try:
+                fill_participant(op, "P03")
+                op.get_by_role("tab", name="Protocol").click()
+                choose(op, "Protocol", "mjt")
+                press(op, "Start session", lambda: state_of(op) == "RUNNING", "a running session")
+                op.get_by_role("tab", name="Rig").click()
+                wait_for(op, lambda: re.search(r"Connected: yes · [1-9]\d* frames/s", body_text(op)), 20, "link status")
+                assert f"serial on {m.group(1)}" in body_text(op)
+                press(op, "Abort", lambda: state_of(op) in ("ABORTED", "FAULTED"), "an aborted session")
+                assert state_of(op) == "ABORTED"
+                path = archive_of(op)
+            finally:
+                ctx.close()
+        finally:
+            assert served.stop() == 0
+        arch = read_archive(path)
+        assert arch.complete and arch.telemetry["t_us"].size > 100
+    finally:
+        os.killpg(emu.pid, signal.SIGTERM)
+        emu.wait(timeout=15)
