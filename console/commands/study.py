@@ -45,7 +45,7 @@ def _run(args: argparse.Namespace) -> int:
         return 2
     out = args.out or (args.dir / "report")
     try:
-        html_path = write_report(study_tables(results, errors), out)
+        html_path = write_report(study_tables(results, errors), out, workers=args.workers)
     except OSError as e:
         print(f"exoconsole study: cannot write the report to {out}: {e.strerror or e}", file=sys.stderr)
         return 1
