@@ -414,6 +414,7 @@ class Dashboard:
         self._last_metrics: Any = None
         self._cal: dict[str, list[float]] = {"t_s": [], "angle_deg": [], "force_n": []}
         self._cal_fit: Any = None
+        self._cal_shown = False  # the figure of the current sweep's fit is on screen
         self._cal_image: Any = None
         self._cal_text = "No calibration yet: it runs as the session's first trial."
         self._revalidate()
@@ -585,7 +586,7 @@ class Dashboard:
             self._metrics_rows.clear()
             self._last_metrics = None
             self._cal = {"t_s": [], "angle_deg": [], "force_n": []}
-            self._cal_fit, self._cal_image = None, None
+            self._cal_fit, self._cal_image, self._cal_shown = None, None, False
             self._cal_text = "Calibration not run yet in this session."
             self.log(f"session started: {self.expanded.protocol.name}, participant {self.participant.id}")
             try:
@@ -781,6 +782,10 @@ class Dashboard:
     def _collect_calibration(self, session: Any, snap: dict[str, np.ndarray]) -> None:
         if not self._calibrating(session):
             return
+        if self._cal_fit is not None and self._cal_fit is getattr(session, "calibration", None) and self._cal_shown:
+            # a redo: the new sweep's figure shows only the new sweep
+            self._cal = {"t_s": [], "angle_deg": [], "force_n": []}
+            self._cal_shown = False
         t = np.asarray(snap["t_s"], dtype=float)
         last = self._cal["t_s"][-1] if self._cal["t_s"] else -math.inf
         new = t > last
@@ -794,6 +799,7 @@ class Dashboard:
         if fit is None or fit is self._cal_fit:
             return
         self._cal_fit = fit
+        self._cal_shown = True
         try:
             self._cal_image, self._cal_text = self._calibration_figure(fit)
         except Exception as e:
