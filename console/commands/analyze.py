@@ -12,10 +12,11 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from analysis.session_report import SessionResult
-from analysis.study import METRIC_NAMES, Stat, analyse_files, summarise_trials
+if TYPE_CHECKING:  # scipy and the metrics load only when the command runs, not with every `exoconsole`
+    from analysis.session_report import SessionResult
+    from analysis.study import Stat
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -26,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_run)
 
 
-def as_json(results: list[SessionResult], summary: dict[str, dict[str, Stat]]) -> dict[str, Any]:
+def as_json(results: list["SessionResult"], summary: dict[str, dict[str, "Stat"]]) -> dict[str, Any]:
     return {
         "sessions": [r.to_json() for r in results],
         "trials": [t.to_json() for r in results for t in r.trials],
@@ -42,7 +43,9 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def _print_text(results: list[SessionResult], summary: dict[str, dict[str, Stat]]) -> None:
+def _print_text(results: list["SessionResult"], summary: dict[str, dict[str, "Stat"]]) -> None:
+    from analysis.study import METRIC_NAMES
+
     for r in results:
         print(f"{r.path.name}: {r.protocol} ({r.kind}), participant {r.participant}, {len(r.trials)} trials"
               + ("" if r.complete else f" [{r.note}]"))
@@ -67,6 +70,8 @@ def _print_text(results: list[SessionResult], summary: dict[str, dict[str, Stat]
 
 
 def _run(args: argparse.Namespace) -> int:
+    from analysis.study import analyse_files, summarise_trials
+
     folders = [str(f) for f in args.files if f.is_dir()]
     if folders:
         print(f"exoconsole analyze: {', '.join(folders)} is a folder; give .mcap files (or use `exoconsole study DIR`)",

@@ -9,8 +9,6 @@ import argparse
 import sys
 from pathlib import Path
 
-from analysis.report import write_report
-from analysis.study import analyse_files, sessions_in, study_tables
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,6 +22,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    # scipy and matplotlib load only when the command runs, not with every `exoconsole`
+    from analysis.report import write_report
+    from analysis.study import analyse_files, sessions_in, study_tables
+
     if not args.dir.is_dir():
         print(f"exoconsole study: {args.dir} is not a folder (give the folder holding the session .mcap files)", file=sys.stderr)
         return 2
