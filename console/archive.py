@@ -211,7 +211,7 @@ class ArchiveWriter:
         path: Path,
         *,
         chunk_size: int = 1 << 20,
-        flush_interval_s: float = 0.25,
+        flush_interval_s: float = 0.1,
         opener: Callable[[Path], IO[bytes]] | None = None,
         zstd_level: int = 1,
     ):
