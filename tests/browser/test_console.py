@@ -309,6 +309,8 @@ def test_serial_rig_on_the_emulated_device(browser, tmp_path, protocols_dir):
                 op.get_by_role("tab", name="Rig").click()
                 wait_for(op, lambda: re.search(r"Connected: yes · [1-9]\d* frames/s", body_text(op)), 20, "link status")
                 assert f"serial on {m.group(1)}" in body_text(op)
+                wait_for(op, lambda: "Trial 1 / 12" in body_text(op), 20, "the first trial")
+                time.sleep(2.0)
                 press(op, "Abort", lambda: state_of(op) in ("ABORTED", "FAULTED"), "an aborted session")
                 assert state_of(op) == "ABORTED"
                 path = archive_of(op)
@@ -317,7 +319,7 @@ def test_serial_rig_on_the_emulated_device(browser, tmp_path, protocols_dir):
         finally:
             assert served.stop() == 0
         arch = read_archive(path)
-        assert arch.complete and arch.telemetry["t_us"].size > 100
+        assert arch.complete and arch.telemetry["t_us"].size > 200  # > 1 s at 200 Hz
     finally:
         os.killpg(emu.pid, signal.SIGTERM)
         emu.wait(timeout=15)
