@@ -264,6 +264,8 @@ class Session:
         telemetry_rate_hz: int = 200,
         setpoint_lead_s: float = 0.1,
         archive_opener: Callable[[Path], IO[bytes]] | None = None,
+        auto_resume_after_link_loss: bool = False,
+        link_wait_s: float = 60.0,
     ):
         if not isinstance(assistance, (int, float)) or not 0.0 <= assistance <= 1.0:
             raise ConfigError([f"assistance = {assistance!r}: accepted 0 to 1 (a fraction of full gravity support)"])
@@ -274,6 +276,11 @@ class Session:
         self.out_dir = Path(out_dir)
         self.realtime = bool(realtime)
         self.auto_accept_calibration = bool(auto_accept_calibration)
+        # Unattended runs re-run the interrupted trial once the link is back; with an operator
+        # the session stays paused until they resume.
+        self.auto_resume_after_link_loss = bool(auto_resume_after_link_loss)
+        self.link_wait_s = float(link_wait_s)
+        self._auto_resume = False
         self.telemetry_rate_hz = int(telemetry_rate_hz)
         self.setpoint_lead_s = float(setpoint_lead_s)
         self._archive_opener = archive_opener
@@ -657,9 +664,8 @@ class Session:
         try:
             batch = self.rig.samples(timeout_s)
         except LinkLost as e:
-            self._write_pending()
-            self._emit("link_lost", {"message": str(e)}, source="rig")
-            self._fail(f"link to the rig lost: {e}")
+            self._ride_out_link_loss(e)
+            return
         if batch:
             self._pending.append((batch, self._window))
             self._pend_n += len(batch)
@@ -672,6 +678,43 @@ class Session:
         if self._writer is not None and not self._writer.failed:
             self._writer.maybe_flush()
         self._handle_actions()
+
+    def _ride_out_link_loss(self, lost: LinkLost) -> None:
+        """The link went: the device has dropped to its safe state on its own (heartbeat
+        watchdog). Mark the running trial attempt as aborted, wait for the driver to reconnect
+        (the operator may abort meanwhile), then pause the trial for the operator, or, unattended,
+        run it again from its start. Gives up (faulted) after `link_wait_s`."""
+        self._write_pending()
+        self._emit("link_lost", {"message": str(lost)}, source="rig")
+        self._armed = False
+        before = self._state
+        in_trial = self._window is not None
+        if in_trial:
+            self._end_window("aborted", reason="link_lost")
+        self._set_state(SessionState.paused)
+        give_up = time.monotonic() + self.link_wait_s
+        while True:
+            self._handle_actions()
+            try:
+                batch = self.rig.samples(0.1)
+            except LinkLost:
+                if time.monotonic() > give_up:
+                    self._fail(f"link to the rig lost and not back within {self.link_wait_s:g} s: {lost}")
+                time.sleep(0.05)
+                continue
+            break
+        stats = self.rig.link_stats()
+        self._emit("link_restored", {"reconnects": stats.reconnects, "report": getattr(self.rig, "reconnect_report", "")},
+                   source="rig")  # fmt: skip
+        if batch:
+            self._pending.append((batch, None))
+            self._pend_n += len(batch)
+            self._last_t_us = int(batch[-1].t_us)
+        if in_trial:
+            self._decision = "interrupted"
+            self._auto_resume = self.auto_resume_after_link_loss
+        else:
+            self._set_state(before)
 
     def _check_faults(self, t_us: np.ndarray, faults: np.ndarray) -> None:
         trips = faults & int(TRIP_FAULTS)
@@ -835,6 +878,10 @@ class Session:
         """Keep telemetry flowing until the operator decides, or (resting) the rest runs out."""
         self._set_state(state)
         self._decision = ""
+        if state is SessionState.paused and self._auto_resume:
+            self._auto_resume = False
+            self._emit("resume", {"action": "resume", "value": None, "reason": "link restored"}, source="session")
+            return "resume"
         while True:
             self._pump()
             d = self._decision

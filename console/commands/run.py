@@ -170,7 +170,8 @@ def _run(args: argparse.Namespace) -> int:
     try:
         assistance = args.assistance if args.assistance is not None else float(getattr(protocol, "assistance", 0.75))
         session = Session(expanded, rig, participant, args.out, realtime=args.realtime, assistance=assistance,
-                          resume_from=args.resume, auto_accept_calibration=True)  # fmt: skip
+                          resume_from=args.resume, auto_accept_calibration=True,
+                          auto_resume_after_link_loss=True)  # fmt: skip
     except (ConfigError, ArchiveError, ValueError) as e:
         problems = getattr(e, "problems", None) or [str(e)]
         return _bad("; ".join(problems))
