@@ -76,6 +76,12 @@ _SETPOINT_KIND = {"angle": "display_angle_deg", "force": "force_n", "position": 
 _REFERENCE_FIELD = {"angle": "angle_deg", "force": "force_n", "position": "angle_deg", "cable_speed": "cable_speed_m_s"}
 
 
+# The pendulum bench's gravity torque at 90 deg (its weight times arm). DESIGN.md ("The rig")
+# says the bench needs about 115 N of cable force from 0 to 90 deg; 11 N m with the default
+# cable geometry asks 87-101 N over 30-90 deg. The simulated bench (sim/plant.py) uses the same
+# figure, so the estimator matches the plant it assists.
+PENDULUM_GRAVITY_TORQUE_NM = 11.0
+
 class ActionNotAllowed(Exception):
     """An operator action that does not apply now; the message says why."""
 
@@ -456,7 +462,8 @@ class Session:
 
             return geometric_ga_model(self.participant.anthropometrics(), self.participant.geometry())
         if ee == "pendulum":
-            return GAModelConfig(kind="geometric", geometry=self.participant.geometry(), anthropometrics=None)
+            return GAModelConfig(kind="geometric", gravity_torque_max_nm=PENDULUM_GRAVITY_TORQUE_NM,
+                                 geometry=self.participant.geometry(), anthropometrics=None)  # fmt: skip
         return None
 
     def _load_resume(self, path: Path) -> None:
