@@ -307,12 +307,17 @@ def sparc(speed: np.ndarray, rate_hz: float, padlevel: int = 4, cutoff_hz: float
     if v.size < 2 or not np.any(v):
         return float("nan")
     n_fft = int(2 ** (np.ceil(np.log2(v.size)) + padlevel))
-    # a real signal's spectrum is symmetric: the one-sided FFT holds the same magnitudes (and the same maximum)
-    mag = np.abs(np.fft.rfft(v, n_fft))
-    mag = mag / np.max(mag)
-    f = np.arange(mag.size) * (rate_hz / n_fft)
-    sel = f <= cutoff_hz
-    f, mag = f[sel], mag[sel]
+    n_bins = min(int(np.floor(cutoff_hz * n_fft / rate_hz + 1e-9)), n_fft // 2) + 1  # bins k fs / n_fft <= cutoff
+    if np.all(v >= 0):
+        # A speed profile is >= 0, so |V(w)| <= sum v = V(0): the maximum is at 0 Hz, and only the bins
+        # up to the cut-off are needed, which the chirp-z zoom FFT gives without the full padded FFT.
+        mag = np.abs(signal.zoom_fft(v, [0.0, (n_bins - 1) * rate_hz / n_fft], m=n_bins, fs=rate_hz, endpoint=True))
+        mag = mag / np.sum(v)
+    else:
+        # one-sided FFT: a real signal's spectrum is symmetric (same magnitudes, same maximum)
+        full = np.abs(np.fft.rfft(v, n_fft))
+        mag = full[:n_bins] / np.max(full)
+    f = np.arange(n_bins) * (rate_hz / n_fft)
     above = np.flatnonzero(mag >= amplitude_threshold)
     f, mag = f[above[0]: above[-1] + 1], mag[above[0]: above[-1] + 1]
     if f.size < 2:

@@ -258,3 +258,24 @@ def test_sparc_falls_for_a_jerky_movement() -> None:
     smooth = minimum_jerk_speed(1.0, 200.0)
     two_submoves = np.concatenate([smooth, smooth])
     assert m.sparc(two_submoves, 200.0) < m.sparc(smooth, 200.0) - 0.5
+
+
+def _published_sparc(v: np.ndarray, rate_hz: float) -> float:
+    """The published algorithm step by step: zero-padded FFT, normalised, cut at 10 Hz, then at 0.05."""
+    n_fft = int(2 ** (np.ceil(np.log2(v.size)) + 4))
+    f = np.arange(n_fft) * rate_hz / n_fft
+    mag = np.abs(np.fft.fft(v, n_fft))
+    mag /= mag.max()
+    f, mag = f[f <= 10.0], mag[f <= 10.0]
+    keep = np.flatnonzero(mag >= 0.05)
+    f, mag = f[keep[0]: keep[-1] + 1], mag[keep[0]: keep[-1] + 1]
+    return float(-np.sum(np.sqrt((np.diff(f) / (f[-1] - f[0])) ** 2 + np.diff(mag) ** 2)))
+
+
+def test_sparc_both_spectrum_paths_equal_the_published_algorithm() -> None:
+    rng = np.random.default_rng(11)
+    v = np.abs(np.cumsum(rng.normal(size=3000))) + 0.1  # a rough, positive speed profile: zoom-FFT path
+    assert m.sparc(v, 200.0) == pytest.approx(_published_sparc(v, 200.0), rel=1e-9)
+    w = v - 0.2 * v.mean()  # values below zero: full-FFT path
+    assert np.any(w < 0)
+    assert m.sparc(w, 100.0) == pytest.approx(_published_sparc(w, 100.0), rel=1e-9)
