@@ -2,11 +2,12 @@
 from __future__ import annotations
 
 import dataclasses
+import errno
 import os
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, Callable
 
 from analysis.archive import Archive
 
@@ -65,3 +66,27 @@ def trial_statuses(arc: Archive) -> dict[int, str]:
     return out
 
 
+
+
+def full_disk_opener(budget_bytes: int) -> Callable[[Path], IO[bytes]]:
+    """An archive opener whose disk fills up after `budget_bytes` (no small filesystem needed):
+    the write that would pass the budget raises ENOSPC, as a full disk does."""
+    left = {"bytes": budget_bytes}
+
+    class FullDisk:
+        def __init__(self, path: Path):
+            self.f = open(path, "xb")
+
+        def write(self, b: bytes) -> int:
+            if len(b) > left["bytes"]:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            left["bytes"] -= len(b)
+            return self.f.write(b)
+
+        def flush(self) -> None:
+            self.f.flush()
+
+        def close(self) -> None:
+            self.f.close()
+
+    return FullDisk  # type: ignore[return-value]

@@ -1,7 +1,6 @@
 """The archive writer and reader on real MCAP files: format, crash safety, salvage, repair."""
 from __future__ import annotations
 
-import errno
 import json
 import math
 from pathlib import Path
@@ -26,6 +25,7 @@ from console.archive import (
     new_archive_path,
     repair,
 )
+from session_fixtures import full_disk_opener
 
 T0_NS = 1_700_000_000 * 10**9
 
@@ -183,25 +183,7 @@ def test_not_an_archive_is_a_clear_error(tmp_path: Path) -> None:
 
 def test_a_write_failure_keeps_what_was_flushed(tmp_path: Path) -> None:
     path = tmp_path / "full-disk.mcap"
-    budget = {"left": 60_000}
-
-    class FullDisk:
-        def __init__(self, p: Path):
-            self.f = open(p, "xb")
-
-        def write(self, b: bytes) -> int:
-            if len(b) > budget["left"]:
-                raise OSError(errno.ENOSPC, "No space left on device")
-            budget["left"] -= len(b)
-            return self.f.write(b)
-
-        def flush(self) -> None:
-            self.f.flush()
-
-        def close(self) -> None:
-            self.f.close()
-
-    w = ArchiveWriter(path, opener=FullDisk)
+    w = ArchiveWriter(path, opener=full_disk_opener(60_000))
     ids = w.add_standard_channels()
     written = 0
     with pytest.raises(ArchiveWriteError, match="No space left"):

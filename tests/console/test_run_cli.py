@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import csv
-import errno
 import json
 import os
 import signal
@@ -20,7 +19,7 @@ from console.session import ParticipantInfo, Session, SessionState
 from protocols import load_protocol
 from sim import SimRig
 
-from session_fixtures import EXOCONSOLE, ROOT, cli, main, trial_statuses
+from session_fixtures import EXOCONSOLE, ROOT, cli, full_disk_opener, main, trial_statuses
 
 
 def _only_archive(out: Path) -> Path:
@@ -78,30 +77,10 @@ def test_an_unwritable_output_folder_is_bad_input(tmp_path: Path) -> None:
 
 
 def test_a_full_disk_ends_the_session_safely_with_a_readable_archive(out_dir: Path) -> None:
-    budget = {"left": 400_000}
-
-    class FullDisk:
-        """A file on a disk that fills up after `budget` bytes (no small filesystem needed)."""
-
-        def __init__(self, path: Path):
-            self.f = open(path, "xb")
-
-        def write(self, b: bytes) -> int:
-            if len(b) > budget["left"]:
-                raise OSError(errno.ENOSPC, "No space left on device")
-            budget["left"] -= len(b)
-            return self.f.write(b)
-
-        def flush(self) -> None:
-            self.f.flush()
-
-        def close(self) -> None:
-            self.f.close()
-
     rig = SimRig(seed=1, chunk_s=0.25)
     expanded = load_protocol("mjt").expand(participant_number=1, seed=1, conditions=["DF"])
     session = Session(expanded, rig, ParticipantInfo("P01"), out_dir, realtime=False,
-                      auto_accept_calibration=True, archive_opener=FullDisk)  # fmt: skip
+                      auto_accept_calibration=True, archive_opener=full_disk_opener(400_000))  # fmt: skip
     assert session.run() is SessionState.faulted
     assert "No space left" in (session.error or "")
     arc = read_archive(session.archive_path)
