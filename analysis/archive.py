@@ -31,7 +31,7 @@ from mcap.opcode import Opcode
 
 TELEMETRY_COLUMNS = (
     "t_us", "seq", "angle_deg", "angular_velocity_deg_s", "force_n", "force_ref_n", "command_force_n",
-    "command_speed_m_s", "motor_speed_rpm", "cable_speed_m_s", "status", "faults", "trial_index",
+    "command_speed_m_s", "motor_speed_rpm", "cable_speed_m_s", "motor_force_n", "status", "faults", "trial_index",
 )  # fmt: skip
 REFERENCE_COLUMNS = ("t_us", "trial_index", "angle_deg", "force_n", "cable_speed_m_s")
 _INTEGER_COLUMNS = {"t_us", "seq", "status", "faults", "trial_index"}

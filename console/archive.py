@@ -173,7 +173,7 @@ class FixedJsonFormat:
 TELEMETRY_FORMAT = FixedJsonFormat([
     ("t_us", 0, 14), ("seq", 0, 11), ("angle_deg", 4, 10), ("angular_velocity_deg_s", 3, 10), ("force_n", 4, 10),
     ("force_ref_n", 4, 10), ("command_force_n", 4, 10), ("command_speed_m_s", 6, 10), ("motor_speed_rpm", 2, 10),
-    ("cable_speed_m_s", 6, 10), ("status", 0, 7), ("faults", 0, 7), ("trial_index", 0, 6),
+    ("cable_speed_m_s", 6, 10), ("motor_force_n", 4, 10), ("status", 0, 7), ("faults", 0, 7), ("trial_index", 0, 6),
 ])  # fmt: skip
 REFERENCE_FORMATS = {
     name: FixedJsonFormat([("t_us", 0, 14), ("trial_index", 0, 6), (name, decimals, 12)])

@@ -76,13 +76,18 @@ class Sample:
     command_speed_m_s: float  # controller output in speed mode, cable speed (0 in current mode)
     motor_speed_rpm: float  # motor shaft speed, encoder
     cable_speed_m_s: float  # spool surface speed from the encoder, + = pulling
+    # Force the motor exerts on the cable at the spool, from the amplifier's actual
+    # current I: I * k_t * gear ratio * efficiency / spool radius (what a real ESCON
+    # reports on its analog "actual current" output). In speed mode, this minus
+    # force_n is the sheath friction.
+    motor_force_n: float
     status: int  # `Status` bits
     faults: int  # `Fault` bits
 
     FIELDS = (
         "t_us", "seq", "angle_deg", "angular_velocity_deg_s", "force_n", "force_ref_n",
         "command_force_n", "command_speed_m_s", "motor_speed_rpm", "cable_speed_m_s",
-        "status", "faults",
+        "motor_force_n", "status", "faults",
     )  # fmt: skip
 
 

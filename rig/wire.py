@@ -26,7 +26,7 @@ from cobs import cobs
 
 from rig.interface import Sample
 
-PROTOCOL_VERSION: tuple[int, int] = (1, 0)  # major.minor; a different major is incompatible
+PROTOCOL_VERSION: tuple[int, int] = (1, 1)  # major.minor; a different major is incompatible
 
 MAX_BODY_BYTES = 4096
 MAX_SETPOINTS_PER_FRAME = 500
@@ -153,7 +153,7 @@ class Frame(NamedTuple):
     message: Message
 
 
-_TELEMETRY = struct.Struct("<QI8fHH")
+_TELEMETRY = struct.Struct("<QI9fHH")
 _DEVICE_HELLO = struct.Struct("<BBIQHH")
 _HOST_HELLO = struct.Struct("<BB")
 _SETPOINTS_HEAD = struct.Struct("<BHq")
@@ -194,7 +194,7 @@ def _encode_body(msg: Message) -> tuple[MsgType, bytes]:
         return MsgType.TELEMETRY, _TELEMETRY.pack(
             msg.t_us, msg.seq & 0xFFFFFFFF, msg.angle_deg, msg.angular_velocity_deg_s, msg.force_n, msg.force_ref_n,
             msg.command_force_n, msg.command_speed_m_s, msg.motor_speed_rpm, msg.cable_speed_m_s,
-            msg.status & 0xFFFF, msg.faults & 0xFFFF)  # fmt: skip
+            msg.motor_force_n, msg.status & 0xFFFF, msg.faults & 0xFFFF)  # fmt: skip
     if isinstance(msg, Heartbeat):
         return MsgType.HEARTBEAT, _HEARTBEAT.pack(msg.host_t_us & 0xFFFFFFFFFFFFFFFF)
     if isinstance(msg, Ack):

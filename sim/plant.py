@@ -230,14 +230,15 @@ R_CMD_FORCE_N = 5
 R_CMD_SPEED_M_S = 6
 R_MOTOR_RPM = 7
 R_CABLE_SPEED_M_S = 8
-R_STATUS = 9
-R_FAULTS = 10
-R_TRUE_ANGLE_DEG = 11
-R_TRUE_T1_N = 12
-R_TRUE_T2_N = 13
-R_CURRENT_A = 14
-R_HUMAN_TORQUE_NM = 15
-R_N_COLS = 16
+R_MOTOR_FORCE_N = 9  # eta k_F i: the amplifier's actual current as force at the spool
+R_STATUS = 10
+R_FAULTS = 11
+R_TRUE_ANGLE_DEG = 12
+R_TRUE_T1_N = 13
+R_TRUE_T2_N = 14
+R_CURRENT_A = 15
+R_HUMAN_TORQUE_NM = 16
+R_N_COLS = 17
 
 # ---------------------------------------------------------------- noise columns (per control tick)
 NZ_STICK = 0  # uniform [0, 1): static friction of the next stick
@@ -656,6 +657,19 @@ def retether(p: np.ndarray, x: np.ndarray, tension_n: float) -> None:
 
 # ---------------------------------------------------------------- sensors
 @numba.njit(cache=True)
+def motor_force_n(p: np.ndarray, x: np.ndarray) -> float:
+    """Force the motor exerts on the cable at the spool as the rig reports it (N).
+
+    F = eta k_F i = eta K_t N i / r: the amplifier's actual current i (what an
+    ESCON puts on its analog "actual current" output) through the torque
+    constant, gear ratio, gear efficiency and spool radius. Driving at constant
+    speed this is T_1 + f_0 + b_m v_m (module docstring), so minus the far-end
+    force it is the sheath's friction plus the small motor-side losses.
+    """
+    return p[PL_ETA] * p[PL_K_F_N_A] * x[X_I]
+
+
+@numba.njit(cache=True)
 def _sense(p: np.ndarray, x: np.ndarray, t_s: float, imu_p: np.ndarray, imu_s: np.ndarray, lc_p: np.ndarray,
            lc_s: np.ndarray, enc_p: np.ndarray, enc_s: np.ndarray, noise_row: np.ndarray) -> tuple[float, float, float, float]:
     """(angle_rad, angular_velocity_rad_s, force_n, cable_speed_m_s) as the rig measures
@@ -749,6 +763,7 @@ def run_chunk(
             row[R_CMD_SPEED_M_S] = command if mode == MODE_SPEED else 0.0
             row[R_MOTOR_RPM] = cable_speed * MOTOR_RPM_PER_M_S
             row[R_CABLE_SPEED_M_S] = cable_speed
+            row[R_MOTOR_FORCE_N] = motor_force_n(plant_p, plant_x)
             status = base_status
             if armed:
                 status |= _ST_ARMED

@@ -230,9 +230,9 @@ class SimRig(Rig):
         seq = self._seq
         out = []
         append = out.append
-        # columns 0..10 of a row are the Sample's fields without seq, in order
-        for t, a, w, f, fr, cf, cs, rpm, v, st, fl in rows[:, : plant.R_FAULTS + 1].tolist():
-            append(Sample(int(t), seq, a, w, f, fr, cf, cs, rpm, v, int(st), int(fl)))
+        # columns 0..R_FAULTS of a row are the Sample's fields without seq, in order
+        for t, a, w, f, fr, cf, cs, rpm, v, fm, st, fl in rows[:, : plant.R_FAULTS + 1].tolist():
+            append(Sample(int(t), seq, a, w, f, fr, cf, cs, rpm, v, fm, int(st), int(fl)))
             seq += 1
         self._seq = seq
         return out

@@ -20,7 +20,8 @@ RATE_HZ = 200
 T0_US = 1_000_000
 START_NS = 1_700_000_000_000_000_000
 TEL_FIELDS = ("t_us", "seq", "angle_deg", "angular_velocity_deg_s", "force_n", "force_ref_n", "command_force_n",
-              "command_speed_m_s", "motor_speed_rpm", "cable_speed_m_s", "status", "faults", "trial_index")  # fmt: skip
+              "command_speed_m_s", "motor_speed_rpm", "cable_speed_m_s", "motor_force_n", "status", "faults",
+              "trial_index")  # fmt: skip
 
 
 @dataclass
@@ -82,7 +83,7 @@ def write_session(path: Path, s: SyntheticSession) -> Path:
 
         tel_fmt = ('{"t_us":%d,"seq":%d,"angle_deg":%.6f,"angular_velocity_deg_s":0.0,"force_n":%.6f,"force_ref_n":%.6f,'
                    '"command_force_n":0.0,"command_speed_m_s":0.0,"motor_speed_rpm":0.0,"cable_speed_m_s":0.0,'
-                   '"status":3,"faults":0,"trial_index":%d}')  # fmt: skip
+                   '"motor_force_n":0.0,"status":3,"faults":0,"trial_index":%d}')  # fmt: skip
 
         def telemetry(t: int, idx: int, angle: float, force: float, force_ref: float) -> None:
             nonlocal seq

@@ -28,12 +28,14 @@ from console.archive import (
 from session_fixtures import full_disk_opener
 
 T0_NS = 1_700_000_000 * 10**9
+_N_FLOAT_FIELDS = len(TELEMETRY_FORMAT.names) - 5  # all but t_us, seq, status, faults, trial_index
+_TRIAL = TELEMETRY_FORMAT.names.index("trial_index")
 
 
 def _telemetry_rows(n: int, start: int = 0, trial_index: int = 0, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     t_us = (start + np.arange(n)) * 5000
-    cols = [t_us, start + np.arange(n)] + [rng.uniform(-200, 200, n) for _ in range(8)] + [np.full(n, 19), np.zeros(n), np.full(n, trial_index)]
+    cols = [t_us, start + np.arange(n)] + [rng.uniform(-200, 200, n) for _ in range(_N_FLOAT_FIELDS)] + [np.full(n, 19), np.zeros(n), np.full(n, trial_index)]
     return np.column_stack(cols).astype(np.float64)
 
 
@@ -47,7 +49,7 @@ def _write_session(path: Path, n_batches: int = 20, batch: int = 500, flush_each
         r = _telemetry_rows(batch, start=b * batch, trial_index=b % 3, seed=b)
         rows.append(r)
         w.add_fixed_messages(ids[TELEMETRY_TOPIC], T0_NS + r[:, 0].astype(np.int64) * 1000, TELEMETRY_FORMAT.encode(r))
-        ref = np.column_stack((r[:, 0], r[:, 12], r[:, 2]))
+        ref = np.column_stack((r[:, 0], r[:, _TRIAL], r[:, 2]))
         w.add_fixed_messages(ids[REFERENCE_TOPIC], T0_NS + r[:, 0].astype(np.int64) * 1000, REFERENCE_FORMATS["angle_deg"].encode(ref))
         ev = {"t_us": int(r[0, 0]), "type": "trial_start", "trial_index": b, "source": "session", "detail": {}}
         w.add_message(ids[EVENTS_TOPIC], T0_NS + int(r[0, 0]) * 1000, json.dumps(ev).encode())
@@ -66,7 +68,7 @@ def test_round_trip_keeps_every_value_at_its_resolution(tmp_path: Path) -> None:
     for j, name in enumerate(TELEMETRY_FORMAT.names):
         resolution = 1 / TELEMETRY_FORMAT.scale[j]
         assert np.max(np.abs(arc.telemetry[name] - rows[:, j])) <= resolution / 2 + 1e-12, name
-    assert np.array_equal(arc.reference["trial_index"], rows[:, 12].astype(int))
+    assert np.array_equal(arc.reference["trial_index"], rows[:, _TRIAL].astype(int))
     assert np.all(np.isnan(arc.reference["force_n"]))
     assert arc.metadata["session"]["session_id"] == "abc"
     assert arc.attachments["protocol.toml"] == b'name = "x"\n'

@@ -85,7 +85,7 @@ def bench_link() -> None:
 
 
 def bench_decoder() -> None:
-    frames = [wire.encode(Sample(i * 1000, i, 45.0, 1.0, 30.0, 31.0, 32.0, 0.0, 900.0, 0.01, 3, 0), i & 0xFFFF)
+    frames = [wire.encode(Sample(i * 1000, i, 45.0, 1.0, 30.0, 31.0, 32.0, 0.0, 900.0, 0.01, 34.0, 3, 0), i & 0xFFFF)
               for i in range(100_000)]  # fmt: skip
     stream = b"".join(frames)
     chunks = [stream[i:i + 4096] for i in range(0, len(stream), 4096)]

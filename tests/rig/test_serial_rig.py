@@ -96,7 +96,7 @@ def _device_safe(device: EmulatedDevice) -> bool:
 
 def test_handshake_reports_the_device(rig: SerialRig) -> None:
     info = rig.open()  # idempotent
-    assert info.name == "exo-emulator" and info.protocol_version == "1.0"
+    assert info.name == "exo-emulator" and info.protocol_version == "1.1"
     assert "telemetry_1khz" in info.capabilities
     assert rig.link_stats().connected
 

@@ -60,7 +60,7 @@ configs = st.builds(
     st.sampled_from(["unpowered", "DF", "DFF", "IF", "position", "speed", "open_force"]),
     st.floats(0, 1), st.integers(50, 1000),
 )  # fmt: skip
-samples = st.builds(Sample, u63, u32, f32, f32, f32, f32, f32, f32, f32, f32, u16, u16)
+samples = st.builds(Sample, u63, u32, f32, f32, f32, f32, f32, f32, f32, f32, f32, u16, u16)
 messages = st.one_of(
     st.builds(HostHello, u8, u8),
     st.builds(DeviceHello, u8, u8, u32, u63, u16, u16, short_text, short_text, st.lists(cap, max_size=4).map(tuple)),

@@ -96,7 +96,7 @@ def test_a_host_of_another_major_version_is_refused(host: Host) -> None:
     seq = host.send(wire.HostHello(2, 0))
     reply = host.reply_to(seq)
     assert isinstance(reply, wire.Nack) and reply.reason_code == wire.NackReason.VERSION
-    assert "1.0" in reply.reason and "2.0" in reply.reason
+    assert "1.1" in reply.reason and "2.0" in reply.reason
 
 
 def test_hello_configure_and_telemetry_at_the_configured_rate(host: Host) -> None:
