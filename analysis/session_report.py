@@ -24,10 +24,25 @@ reference from the measured angle (`force_ref_n` in the telemetry); in the
 `unpowered` condition the cable is untethered, so there are none.
 Per condition, across the frequencies of a sine sweep: angle_bandwidth_hz and
 force_bandwidth_hz (see `condition_metrics`).
+
+Friction identification (`friction-id`, `analysis.friction_id`), from the raw
+telemetry (no filter: only means are taken). Friction force = motor_force_n
+(the motor's force at the spool) - force_n (the load cell at the far end):
+- friction_speed: friction_force_n and cable_speed_m_s, the means over the pull's
+  constant-speed part (from analysed_from_s to pull_s; samples within +-100 % of
+  the commanded speed, which drops stalls but keeps the encoder's quantisation
+  at the slowest speeds), friction_samples
+- friction_breakaway: breakaway_force_n, the friction force at the first sample the
+  cable moves faster than 5 mm/s after having stood still
+Per session (`friction_metrics`): viscous_slope_kg_s, viscous_intercept_n,
+viscous_r_squared, viscous_n_pulls (+ viscous_status) over the pulls, and
+breakaway_mean_n, breakaway_sd_n, breakaway_min_n, breakaway_max_n,
+breakaway_ratio_max_min, breakaway_n over the break-away ramps.
 """
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from analysis import friction_id
 from analysis import metrics as m
 from analysis import signals
 from analysis.archive import Archive, ArchiveError, read_archive
@@ -48,7 +64,10 @@ def lag_search_s(frequency_hz: float) -> float:
     """... and within half a period of a sine: a periodic signal's correlation peaks repeat every
     period, so only +-T/2 names its lag without ambiguity."""
     return min(LAG_SEARCH_S, 0.5 / frequency_hz) if frequency_hz > 0 else LAG_SEARCH_S
-ANALYSED_KINDS = ("step", "ramp", "force_sine", "pendulum", "mjt", "sine")
+FRICTION_KINDS = ("friction_speed", "friction_breakaway")
+ANALYSED_KINDS = ("step", "ramp", "force_sine", "pendulum", "mjt", "sine", *FRICTION_KINDS)
+STEADY_SPEED_TOLERANCE = 1.0  # relative: the steady part keeps samples at 0..2x the commanded speed
+BREAKAWAY_SPEED_M_S = 0.005  # the cable counts as moving above this speed
 # The zero-phase filter spreads the fall at a step's end about this far back into the hold,
 # so the hold's last samples are left out of the step metrics.
 STEP_END_GUARD_S = 0.1
@@ -96,6 +115,7 @@ class SessionResult:
     rmse_by_target: dict[str, dict[str, float]]  # per condition: {"30": angle RMSE (deg), ...}
     problems: list[str] = field(default_factory=list)
     calibration: list[dict[str, Any]] = field(default_factory=list)  # each G/A fit of the session, as archived
+    friction_metrics: dict[str, Any] = field(default_factory=dict)  # friction-id: viscous fit, break-away statistics
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -103,7 +123,7 @@ class SessionResult:
             "participant": self.participant, "complete": self.complete, "note": self.note,
             "n_trials": len(self.trials), "condition_metrics": _json_safe(self.condition_metrics),
             "angle_rmse_deg_by_target": _json_safe(self.rmse_by_target), "problems": list(self.problems),
-            "calibration": _json_safe(self.calibration),
+            "calibration": _json_safe(self.calibration), "friction_metrics": _json_safe(self.friction_metrics),
         }  # fmt: skip
 
 
@@ -325,6 +345,56 @@ def trial_metrics(kind: str, condition: str | None, data: _TrialData, params: Ma
     return {}, {}
 
 
+def friction_trial_metrics(kind: str, t_s: np.ndarray, cable_speed_m_s: np.ndarray, friction_force_n: np.ndarray,
+                           params: Mapping[str, Any], analysed_from_s: float) -> dict[str, Any]:
+    """A friction-id trial's metrics from its raw telemetry (t_s from the trial's start, speeds in m/s,
+    friction force = motor force at the spool - load-cell force, N); see the module docstring."""
+    if kind == "friction_speed":
+        target = _f(params, "speed_m_s")
+        steady = (t_s >= analysed_from_s) & (t_s < _f(params, "pull_s", float(t_s[-1]) if t_s.size else 0.0))
+        v, f, n = friction_id.steady_pull_means(cable_speed_m_s[steady], friction_force_n[steady],
+                                                target_speed_m_s=target, tolerance=STEADY_SPEED_TOLERANCE)  # fmt: skip
+        out: dict[str, Any] = {"speed_m_s": target, "cable_speed_m_s": v, "friction_force_n": f, "friction_samples": n}
+        if n == 0:
+            out["friction_force_status"] = "no steady pull (the cable never moved at the commanded speed)"
+        return out
+    # break-away: the first motion after a standstill (the cable may still move when the trial starts)
+    still = np.flatnonzero(cable_speed_m_s <= BREAKAWAY_SPEED_M_S)
+    force = math.nan
+    if still.size:
+        i0 = int(still[0])
+        force = friction_id.breakaway_force_n(friction_force_n[i0:], cable_speed_m_s[i0:], speed_threshold_m_s=BREAKAWAY_SPEED_M_S)
+    out = {"breakaway_force_n": force, "peak_n": _f(params, "peak_n")}
+    if not math.isfinite(force):
+        out["breakaway_force_status"] = "the cable did not break away during the ramp"
+    return out
+
+
+def friction_session_metrics(trials: Sequence[TrialResult]) -> dict[str, Any]:
+    """Per session: the viscous line F = k_v v + F_0 through the friction_speed trials' (speed, friction)
+    means and the statistics of the friction_breakaway trials' break-away forces (N); {} without them."""
+    out: dict[str, Any] = {}
+    done = ("completed", "truncated")
+    pulls = [t for t in trials if t.kind == "friction_speed" and t.status in done]
+    if pulls:
+        v = np.array([_nan_if_none(t.metrics.get("cable_speed_m_s")) for t in pulls])
+        f = np.array([_nan_if_none(t.metrics.get("friction_force_n")) for t in pulls])
+        fit = friction_id.fit_viscous_line(v, f)
+        out.update(viscous_slope_kg_s=fit.slope_kg_s, viscous_intercept_n=fit.offset_n,
+                   viscous_r_squared=fit.r_squared, viscous_rmse_n=fit.rmse_n, viscous_n_pulls=fit.n,
+                   viscous_status=m.OK if fit.ok else "; ".join(fit.problems))  # fmt: skip
+    ramps = [t for t in trials if t.kind == "friction_breakaway" and t.status in done]
+    if ramps:
+        b = friction_id.breakaway_statistics(np.array([_nan_if_none(t.metrics.get("breakaway_force_n")) for t in ramps]))
+        out.update(breakaway_mean_n=b.mean_n, breakaway_sd_n=b.sd_n, breakaway_min_n=b.min_n, breakaway_max_n=b.max_n,
+                   breakaway_ratio_max_min=b.ratio_max_min, breakaway_n=b.n, breakaway_n_without_motion=b.n_without_motion)  # fmt: skip
+    return out
+
+
+def _nan_if_none(v: Any) -> float:
+    return float(v) if isinstance(v, (int, float)) else math.nan
+
+
 # --- per session ----------------------------------------------------------------------------------------------
 
 
@@ -432,6 +502,17 @@ def analyse_archive(archive: Archive) -> SessionResult:
             result.metrics["note"] = "no telemetry in the analysed span"
             continue
         tw = (t_us[w][mine] - span.start_us) / 1e6
+        if trial_kind in FRICTION_KINDS:
+            whole = _window(t_us, span.start_us, span.end_us)
+            own = tel["trial_index"][whole] == span.index
+            friction = tel["motor_force_n"][whole][own] - tel["force_n"][whole][own]
+            if not np.any(np.isfinite(friction)):
+                result.metrics["note"] = "no motor_force_n in this archive (written before wire protocol 1.1): no friction"
+                continue
+            result.metrics = friction_trial_metrics(trial_kind, (t_us[whole][own] - span.start_us) / 1e6,
+                                                    tel["cable_speed_m_s"][whole][own], friction, params,
+                                                    float(d.get("analysed_from_s", 0.0) or 0.0))  # fmt: skip
+            continue
         _, cols = signals.condition(tw, {k: tel[k][w][mine] for k in ("angle_deg", "force_n", "force_ref_n")})
         grid_t, refs = _reference_on_grid(ref, span, from_us, tw)
         data = _TrialData(grid_t, cols["angle_deg"], cols["force_n"], cols["force_ref_n"],
@@ -458,6 +539,7 @@ def analyse_archive(archive: Archive) -> SessionResult:
         complete=archive.complete, note=archive.note, trials=trials,
         condition_metrics=condition_metrics(trials, kind), rmse_by_target=_rmse_by_target(target_traces),
         problems=problems, calibration=calibration_summaries(archive.events),
+        friction_metrics=friction_session_metrics(trials),
     )  # fmt: skip
 
 

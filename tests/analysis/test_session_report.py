@@ -9,7 +9,7 @@ from mcap.writer import Writer
 
 from analysis import metrics as m
 from analysis.archive import ArchiveError
-from analysis.session_report import NotASessionArchive, analyse_file
+from analysis.session_report import NotASessionArchive, analyse_file, friction_trial_metrics
 
 from synthetic_sessions import SUIT_ANGLE_TAU_S, SUIT_FORCE_DELAY_S, SUIT_FREQS_HZ
 
@@ -121,11 +121,32 @@ def test_a_session_of_another_kind_says_what_is_measured(tmp_path: Path) -> None
     def sig(t: np.ndarray) -> dict[str, np.ndarray]:
         return {"angle_deg": np.zeros_like(t), "force_n": np.full_like(t, 20.0), "force_ref_n": np.zeros_like(t)}
 
-    trials = [SyntheticTrial("friction_speed", None, 2.0, {"speed_m_s": 0.01}, sig, reference="cable_speed")]
-    p = write_session(tmp_path / "F_friction-id.mcap", SyntheticSession("friction-id", "bench", "F", trials))
+    trials = [SyntheticTrial("calibration", None, 2.0, {"amplitude_deg": 90.0}, sig, reference="position")]
+    p = write_session(tmp_path / "C_ga-calibration.mcap", SyntheticSession("ga-calibration", "suit", "C", trials))
     res = analyse_file(p)
-    assert res.trials[0].metrics == {}
-    assert "holds only friction_speed trials" in res.problems[0] and "analyze measures step" in res.problems[0]
+    assert res.trials[0].metrics == {} and res.friction_metrics == {}
+    assert "holds only calibration trials" in res.problems[0] and "analyze measures step" in res.problems[0]
+
+
+def test_friction_speed_trial_averages_the_steady_pull_only() -> None:
+    t = np.arange(0, 3.0, 0.005)
+    pull_s, target = 2.0, 0.02
+    v = np.where(t < pull_s, target * np.minimum(1.0, t / 0.1), -0.05)  # ramp up, pull, pay out
+    friction = np.where(t < pull_s, 3.0 + 40.0 * v + np.where(t < 0.15, 20.0, 0.0), -5.0)  # a start transient
+    out = friction_trial_metrics("friction_speed", t, v, friction, {"speed_m_s": target, "pull_s": pull_s}, 0.15)
+    assert out["cable_speed_m_s"] == pytest.approx(target)
+    assert out["friction_force_n"] == pytest.approx(3.0 + 40.0 * target)
+    assert out["friction_samples"] == int(np.sum((t >= 0.15) & (t < pull_s)))
+
+
+def test_breakaway_is_the_first_motion_after_a_standstill() -> None:
+    t = np.arange(0, 3.0, 0.005)
+    friction = 5.0 + 10.0 * t
+    v = np.where(t < 0.2, 0.03, np.where(t < 1.5, 0.0, 0.02))  # still moving at the start, then stuck, then slips
+    out = friction_trial_metrics("friction_breakaway", t, v, friction, {"peak_n": 40.0}, 0.0)
+    assert out["breakaway_force_n"] == pytest.approx(5.0 + 10.0 * t[np.argmax(t >= 1.5)])
+    never = friction_trial_metrics("friction_breakaway", t, np.zeros_like(t), friction, {"peak_n": 40.0}, 0.0)
+    assert np.isnan(never["breakaway_force_n"]) and "did not break away" in never["breakaway_force_status"]
 
 
 def test_calibration_fits_are_reported_with_their_checks(tmp_path: Path) -> None:
