@@ -68,6 +68,7 @@ FRICTION_KINDS = ("friction_speed", "friction_breakaway")
 ANALYSED_KINDS = ("step", "ramp", "force_sine", "pendulum", "mjt", "sine", *FRICTION_KINDS)
 STEADY_SPEED_TOLERANCE = 1.0  # relative: the steady part keeps samples at 0..2x the commanded speed
 BREAKAWAY_SPEED_M_S = 0.005  # the cable counts as moving above this speed
+FRICTION_TRIAL_METRICS = ("cable_speed_m_s", "friction_force_n", "breakaway_force_n")
 # The zero-phase filter spreads the fall at a step's end about this far back into the hold,
 # so the hold's last samples are left out of the step metrics.
 STEP_END_GUARD_S = 0.1

@@ -2,7 +2,8 @@
 
 The JSON (stable; see README "analysis"):
     {"sessions": [{"session", "path", "protocol", "kind", "participant", "complete", "note", "n_trials",
-                   "condition_metrics", "angle_rmse_deg_by_target", "problems", "calibration"}],
+                   "condition_metrics", "angle_rmse_deg_by_target", "problems", "calibration",
+                   "friction_metrics"}],
      "trials": [{"session", "index", "protocol", "condition", "kind", "metrics": {...}, "status", "params"}],
      "summary": {CONDITION: {METRIC: {"mean", "sd", "n", "n_missing"}}}}
 """
@@ -44,13 +45,16 @@ def _fmt(v: Any) -> str:
 
 
 def _print_text(results: list["SessionResult"], summary: dict[str, dict[str, "Stat"]]) -> None:
+    from analysis.session_report import FRICTION_TRIAL_METRICS
     from analysis.study import METRIC_NAMES
+
+    shown_names = set(METRIC_NAMES) | set(FRICTION_TRIAL_METRICS)
 
     for r in results:
         print(f"{r.path.name}: {r.protocol} ({r.kind}), participant {r.participant}, {len(r.trials)} trials"
               + ("" if r.complete else f" [{r.note}]"))
         for t in r.trials:
-            shown = {k: v for k, v in t.metrics.items() if k in METRIC_NAMES or k.endswith("_status") and v != "ok"}
+            shown = {k: v for k, v in t.metrics.items() if k in shown_names or k.endswith("_status") and v != "ok"}
             level = next((f"{k}={_fmt(t.params[k])}" for k in ("amplitude_n", "frequency_hz", "target_deg") if k in t.params), "")
             body = ", ".join(f"{k} {_fmt(v)}" for k, v in shown.items()) or "(no metrics for this kind)"
             status = "" if t.status == "completed" else f" [{t.status}]"
@@ -60,6 +64,8 @@ def _print_text(results: list["SessionResult"], summary: dict[str, dict[str, "St
                   f"{'accepted' if c.get('accepted') else 'not accepted'}" + (f" ({c['decision']})" if c.get("decision") else ""))
         for cond, cm in r.condition_metrics.items():
             print(f"  {cond}: " + ", ".join(f"{k} {_fmt(v)}" for k, v in cm.items()))
+        if r.friction_metrics:
+            print("  friction: " + ", ".join(f"{k} {_fmt(v)}" for k, v in r.friction_metrics.items()))
     if summary:
         print("summary (mean +- sd, n):")
         for cond, ms in summary.items():

@@ -198,3 +198,17 @@ def test_tying_the_cable_on_after_an_unpowered_condition_takes_up_slack_without_
     assert not any(x.faults & (Fault.SPEED_LIMIT | Fault.FORCE_LIMIT) for x in tied)
     assert abs(tied[0].cable_speed_m_s) < 0.02 and abs(tied[1].cable_speed_m_s) < 0.05  # no encoder jump
     assert np.mean([x.force_n for x in tied[-200:]]) > 5.0  # now carrying the assistance
+
+
+def test_motor_force_exceeds_the_load_cell_by_the_sheath_friction_while_pulling():
+    # speed mode lifts the 500 g weight: the motor's force at the spool pays for the weight and the friction
+    rig = opened(RigConfig(controller="speed", end_effector="friction_weight", telemetry_rate_hz=1000))
+    rig.arm()
+    rig.set_setpoints(Setpoints("cable_speed_m_s", np.array([0]), np.array([0.05])))
+    s = run_for(rig, 0.6)
+    steady = [x for x in s if x.t_us - s[0].t_us > 300_000]
+    friction_n = np.mean([x.motor_force_n - x.force_n for x in steady])
+    assert np.mean([x.cable_speed_m_s for x in steady]) == pytest.approx(0.05, rel=0.05)
+    assert np.mean([x.force_n for x in steady]) == pytest.approx(0.5 * 9.81, abs=1.0)
+    assert 2.0 < friction_n < 20.0  # a few N of capstan, Coulomb and viscous friction, not 0 and not the force limit
+    assert all(x.command_force_n == 0.0 for x in steady)  # speed mode: the command says nothing about the force
