@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from analysis.archive import ArchiveError
-from analysis.session_report import SessionResult, TrialResult, analyse_file, condition_metrics
+from analysis.session_report import SessionResult, TrialResult, analyse_file, condition_metrics, friction_session_metrics
 
 # The metrics of `exoconsole analyze` (stable names, unit in the name).
 METRIC_NAMES = (
@@ -95,7 +95,7 @@ def merge_parts(results: Sequence[SessionResult]) -> list[SessionResult]:
     """Join the parts of resumed sessions (same session_id) into one result, in part order.
 
     A trial index that appears in several parts keeps its last completed run. The
-    per-condition bandwidths are recomputed over the joined sine sweep; the per-target
+    per-condition bandwidths and the friction fit are recomputed over the joined trials; the per-target
     RMSE of the later part replaces the earlier one's for a condition both hold."""
     by_id: dict[str, list[SessionResult]] = {}
     for r in results:
@@ -122,6 +122,7 @@ def merge_parts(results: Sequence[SessionResult]) -> list[SessionResult]:
             note="; ".join(f"{r.path.name}: {r.note}" for r in parts), trials=joined,
             condition_metrics=condition_metrics(joined, first.kind), rmse_by_target=rmse,
             problems=[p for r in parts for p in r.problems], calibration=[c for r in parts for c in r.calibration],
+            friction_metrics=friction_session_metrics(joined),
         ))  # fmt: skip
     return out
 
