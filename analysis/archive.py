@@ -16,6 +16,7 @@ import json
 import re
 import struct
 import zlib
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from io import BytesIO
 from pathlib import Path
@@ -97,8 +98,8 @@ class Archive:
     note: str
     metadata: dict[str, dict[str, str]]
     attachments: dict[str, bytes]
-    telemetry: dict[str, np.ndarray]
-    reference: dict[str, np.ndarray]
+    telemetry: Mapping[str, np.ndarray]  # a dict, or `Columns` when read with `columns=`
+    reference: Mapping[str, np.ndarray]
     events: list[dict[str, Any]]
     configs: list[dict[str, Any]]
     message_counts: dict[str, int] = field(default_factory=dict)
@@ -113,6 +114,30 @@ class Archive:
         """The telemetry columns of one trial's samples."""
         keep = self.telemetry["trial_index"] == trial_index
         return {k: v[keep] for k, v in self.telemetry.items()}
+
+
+class Columns(Mapping[str, np.ndarray]):
+    """One topic's columns by name: those asked for at read time are decoded already; the first
+    use of any other decodes all the rest (one pass), after which the chunks' bytes are let go."""
+
+    def __init__(self, names: tuple[str, ...], decoded: dict[str, np.ndarray],
+                 parts: list[tuple[MessageSegment, np.ndarray]]) -> None:  # fmt: skip
+        self._names = names
+        self._decoded = decoded
+        self._parts: list[tuple[MessageSegment, np.ndarray]] | None = parts
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name not in self._decoded and name in self._names and self._parts is not None:
+            rest = tuple(k for k in self._names if k not in self._decoded)
+            self._decoded.update(_topic_columns(self._parts, rest))
+            self._parts = None
+        return self._decoded[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __len__(self) -> int:
+        return len(self._names)
 
 
 def _parse_chunk(chunk: Chunk, raw: RawArchive) -> None:
@@ -272,9 +297,11 @@ _SLOT = re.compile(rb'"([A-Za-z0-9_]+)":( *-?[0-9]+)(?:e-([0-9]+))?(?=[,}])')
 
 
 def _fixed_columns(sources: list[tuple[np.ndarray, np.ndarray]], length: int, names: tuple[str, ...]) -> dict[str, np.ndarray] | None:
-    """Decode messages of `length` bytes whose numbers sit in the same columns (as the console's
-    writer makes them), in place in their chunks' bytes: `sources` = (chunk buffer, message
-    data starts). None when they are not like that (then json decodes them)."""
+    """Decode the columns `names` of messages of `length` bytes whose numbers sit in the same
+    columns (as the console's writer makes them), in place in their chunks' bytes: `sources` =
+    (chunk buffer, message data starts). None when they are not like that (then json decodes them).
+    Every message's text outside the number slots is checked against the first's; only the
+    asked-for numbers are parsed."""
     buf0, starts0 = sources[0]
     first = buf0[starts0[0] : starts0[0] + length].tobytes()
     slots = [(m.group(1).decode(), m.start(2), m.end(2), int(m.group(3) or 0)) for m in _SLOT.finditer(first)]
@@ -285,25 +312,26 @@ def _fixed_columns(sources: list[tuple[np.ndarray, np.ndarray]], length: int, na
         fixed[a:b] = False
     fixed_cols = np.nonzero(fixed)[0]
     template = np.frombuffer(first, dtype=np.uint8)
-    spans = np.array([(a, b) for _, a, b, _ in slots], dtype=np.int64)
+    wanted = [s for s in slots if s[0] in names]
+    spans = np.array([(a, b) for _, a, b, _ in wanted], dtype=np.int64).reshape(-1, 2)
     n = sum(len(st) for _, st in sources)
-    values = np.empty((n, len(slots)), dtype=np.int64)
+    values = np.empty((len(wanted), n), dtype=np.int64)
     row = 0
     for buf, starts in sources:
-        if not _decode_slots(buf, starts, template, fixed_cols, spans, values[row : row + len(starts)]):
+        if not _decode_slots(buf, starts, template, fixed_cols, spans, values, row):
             return None
         row += len(starts)
     cols: dict[str, np.ndarray] = {}
-    for j, (name, _, _, exp) in enumerate(slots):
-        cols[name] = values[:, j] if exp == 0 else values[:, j] / 10.0**exp
+    for j, (name, _, _, exp) in enumerate(wanted):
+        cols[name] = values[j] if exp == 0 else values[j] / 10.0**exp
     return _named(cols, names, n)
 
 
 @numba.njit(cache=True)
 def _decode_slots(buf: np.ndarray, starts: np.ndarray, template: np.ndarray, fixed_cols: np.ndarray,
-                  spans: np.ndarray, out: np.ndarray) -> bool:  # fmt: skip
+                  spans: np.ndarray, out: np.ndarray, row0: int) -> bool:  # fmt: skip
     """Integers of the space-padded slots [a, b) of each message (data at buf[starts[i]:]) into
-    out[i, slot]; False when a message's text outside the slots differs from `template`, or a
+    out[slot, row0 + i]; False when a message's text outside the slots (`fixed_cols`) differs from `template`, or a
     slot holds anything but digits, spaces and a leading minus (then the caller decodes the
     JSON in general)."""
     for i in range(starts.size):
@@ -326,7 +354,7 @@ def _decode_slots(buf: np.ndarray, starts: np.ndarray, template: np.ndarray, fix
                     return False
             if not seen:
                 return False
-            out[i, j] = -v if neg else v
+            out[j, row0 + i] = -v if neg else v
     return True
 
 
@@ -342,10 +370,11 @@ def _named(cols: dict[str, Any], names: tuple[str, ...], n: int) -> dict[str, np
 
 def _topic_messages(raw: RawArchive, topic: str) -> tuple[np.ndarray, list[tuple[MessageSegment, np.ndarray]]]:
     """Log times and (segment, message indexes) of one topic, in file order."""
-    ids = np.array(raw.channel_ids(topic), dtype=np.int64)
+    ids = raw.channel_ids(topic)
     parts = []
     for seg in raw.segments:
-        idx = np.nonzero(np.isin(seg.channel_id, ids))[0]
+        mine = seg.channel_id == ids[0] if len(ids) == 1 else np.isin(seg.channel_id, ids)
+        idx = np.flatnonzero(mine)
         if idx.size:
             parts.append((seg, idx))
     times = np.concatenate([seg.log_time_ns[idx] for seg, idx in parts]) if parts else np.zeros(0, np.int64)
@@ -358,23 +387,29 @@ def _topic_bytes(parts: list[tuple[MessageSegment, np.ndarray]]) -> list[bytes]:
 
 def _topic_columns(parts: list[tuple[MessageSegment, np.ndarray]], names: tuple[str, ...]) -> dict[str, np.ndarray]:
     n = sum(idx.size for _, idx in parts)
-    if n == 0:
-        return _named({}, names, 0)
-    lengths = np.concatenate([seg.end[idx] - seg.start[idx] for seg, idx in parts])
-    groups = np.unique(lengths)
-    if groups.size <= 8:
+    if n == 0 or not names:
+        return _named({}, names, n)
+    lengths = [seg.end[idx] - seg.start[idx] for seg, idx in parts]
+    groups = np.unique(np.concatenate(lengths))
+    if groups.size == 1:
+        # The usual case: every message of the topic has the same layout.
+        cols = _fixed_columns([(seg.buf, seg.start[idx]) for seg, idx in parts], int(groups[0]), names)
+        if cols is not None:
+            return cols
+    elif groups.size <= 8:
         # The console writes fixed-layout JSON: decode each length group in place (numba).
+        all_lengths = np.concatenate(lengths)
         out = {k: np.empty(n, dtype=np.int64 if k in _INTEGER_COLUMNS else np.float64) for k in names}
         for length in groups:
             sources = []
-            for seg, idx in parts:
-                sel = idx[(seg.end[idx] - seg.start[idx]) == length]
+            for (seg, idx), seg_lengths in zip(parts, lengths):
+                sel = idx[seg_lengths == length]
                 if sel.size:
                     sources.append((seg.buf, seg.start[sel]))
             cols = _fixed_columns(sources, int(length), names)
             if cols is None:
                 break
-            where = lengths == length
+            where = all_lengths == length
             for k in names:
                 out[k][where] = cols[k]
         else:
@@ -385,11 +420,16 @@ def _topic_columns(parts: list[tuple[MessageSegment, np.ndarray]], names: tuple[
     return _named({k: [r.get(k, -1 if k in _INTEGER_COLUMNS else nan) for r in rows] for k in names}, names, n)
 
 
-def read_archive(path: Path | str) -> Archive:
+def read_archive(path: Path | str, columns: Iterable[str] | None = None) -> Archive:
     """Read a session archive, salvaging a file that has no summary (`complete` False then).
+
+    `columns`: the /telemetry and /reference columns to decode while reading (what an analysis
+    uses: decoding is most of the reading time); any other column is decoded when first used
+    (`Columns`). None decodes every column now.
 
     Raises ArchiveError with a clear message for a file that is missing or not an archive."""
     raw = read_raw(path)
+    wanted = None if columns is None else set(columns)
     metadata: dict[str, dict[str, str]] = {}
     for name, data in raw.metadata_records:
         metadata.setdefault(name, {}).update(data)
@@ -404,10 +444,13 @@ def read_archive(path: Path | str) -> Archive:
             if times.size:
                 start_ns = int(times.min()) if start_ns is None else min(start_ns, int(times.min()))
                 end_ns = max(end_ns, int(times.max()))
-            if topic == "/telemetry":
-                decoded[topic] = _topic_columns(parts, TELEMETRY_COLUMNS)
-            elif topic == "/reference":
-                decoded[topic] = _topic_columns(parts, REFERENCE_COLUMNS)
+            names = {"/telemetry": TELEMETRY_COLUMNS, "/reference": REFERENCE_COLUMNS}.get(topic)
+            if names is not None:
+                if wanted is None:
+                    decoded[topic] = _topic_columns(parts, names)
+                else:
+                    now = _topic_columns(parts, tuple(k for k in names if k in wanted))
+                    decoded[topic] = Columns(names, now, parts) if times.size else _named({}, names, 0)
             elif topic in ("/events", "/config"):
                 decoded[topic] = [json.loads(d) for d in _topic_bytes(parts)]
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
@@ -430,3 +473,12 @@ def read_archive(path: Path | str) -> Archive:
         start_ns=start_ns or 0,
         end_ns=end_ns,
     )
+
+
+def warm_up() -> None:
+    """Load the compiled decoders (numba's cache) now, e.g. in a parent process before it forks
+    workers, so that each worker does not pay the load again."""
+    chunk = np.frombuffer(bytes(9), dtype=np.uint8)  # read-only, as chunk bytes are (numba types it so)
+    empty = np.zeros(0, dtype=np.int64)
+    _scan_records(chunk)
+    _decode_slots(chunk, empty, chunk, empty, np.zeros((0, 2), dtype=np.int64), np.zeros((0, 0), dtype=np.int64), 0)

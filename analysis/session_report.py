@@ -587,7 +587,8 @@ def _reference_on_grid(ref: Mapping[str, np.ndarray], span: TrialSpan, from_us: 
 
 def analyse_file(path: Path | str) -> SessionResult:
     """`read_archive` then `analyse_archive`; raises ArchiveError (with a message) for unreadable files."""
-    return analyse_archive(read_archive(path))
+    # only the columns analyse_archive uses are decoded while reading (the rest on first use)
+    return analyse_archive(read_archive(path, columns=("t_us", "trial_index", "angle_deg", "force_n", "force_ref_n")))
 
 
 def expanded_protocol(archive: Archive) -> dict[str, Any] | None:

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from analysis.archive import ArchiveError
+from analysis.archive import ArchiveError, warm_up
 from analysis.session_report import SessionResult, TrialResult, analyse_file, condition_metrics, friction_session_metrics
 
 # The metrics of `exoconsole analyze` (stable names, unit in the name).
@@ -84,6 +84,7 @@ def analyse_files(paths: Sequence[Path], workers: int | None = None) -> tuple[li
     paths = list(paths)
     workers = workers or min(len(paths), os.cpu_count() or 1)
     if workers > 1 and len(paths) > 1:
+        warm_up()  # loaded once here, inherited by the forked workers instead of loaded in each
         with ProcessPoolExecutor(max_workers=workers) as pool:
             outs = list(pool.map(_analyse_one, paths))
     else:
