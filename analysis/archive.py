@@ -390,7 +390,9 @@ def _topic_columns(parts: list[tuple[MessageSegment, np.ndarray]], names: tuple[
     if n == 0 or not names:
         return _named({}, names, n)
     lengths = [seg.end[idx] - seg.start[idx] for seg, idx in parts]
-    groups = np.unique(np.concatenate(lengths))
+    all_lengths = np.concatenate(lengths)
+    lo, hi = int(all_lengths.min()), int(all_lengths.max())
+    groups = np.array([lo]) if lo == hi else np.unique(all_lengths)
     if groups.size == 1:
         # The usual case: every message of the topic has the same layout.
         cols = _fixed_columns([(seg.buf, seg.start[idx]) for seg, idx in parts], int(groups[0]), names)
@@ -398,7 +400,6 @@ def _topic_columns(parts: list[tuple[MessageSegment, np.ndarray]], names: tuple[
             return cols
     elif groups.size <= 8:
         # The console writes fixed-layout JSON: decode each length group in place (numba).
-        all_lengths = np.concatenate(lengths)
         out = {k: np.empty(n, dtype=np.int64 if k in _INTEGER_COLUMNS else np.float64) for k in names}
         for length in groups:
             sources = []

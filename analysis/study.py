@@ -18,7 +18,7 @@ from __future__ import annotations
 import csv
 import math
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,15 +79,23 @@ def _analyse_one(path: Path) -> SessionResult | str:
         return f"{path}: analysis failed ({type(e).__name__}: {e}); the other files are analysed"
 
 
-def analyse_files(paths: Sequence[Path], workers: int | None = None) -> tuple[list[SessionResult], list[str]]:
-    """Analyse archives, in parallel processes when there are several; returns (results, error messages)."""
+def analyse_files(paths: Sequence[Path], workers: int | None = None,
+                  meanwhile: Callable[[], object] | None = None) -> tuple[list[SessionResult], list[str]]:  # fmt: skip
+    """Analyse archives, in parallel processes when there are several; returns (results, error messages).
+
+    `meanwhile` runs in this process while the workers analyse (e.g. importing what the report needs)."""
     paths = list(paths)
     workers = workers or min(len(paths), os.cpu_count() or 1)
     if workers > 1 and len(paths) > 1:
         warm_up()  # loaded once here, inherited by the forked workers instead of loaded in each
         with ProcessPoolExecutor(max_workers=workers) as pool:
-            outs = list(pool.map(_analyse_one, paths))
+            pending = pool.map(_analyse_one, paths)
+            if meanwhile is not None:
+                meanwhile()
+            outs = list(pending)
     else:
+        if meanwhile is not None:
+            meanwhile()
         outs = [_analyse_one(p) for p in paths]
     return merge_parts([o for o in outs if isinstance(o, SessionResult)]), [o for o in outs if isinstance(o, str)]
 

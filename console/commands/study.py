@@ -6,6 +6,7 @@ Writes one CSV per table and a self-contained `report.html` into REPORT_DIR
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from pathlib import Path
 
@@ -22,8 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    # scipy and matplotlib load only when the command runs, not with every `exoconsole`
-    from analysis.report import write_report
+    # scipy and matplotlib load only when the command runs, not with every `exoconsole`;
+    # matplotlib (for the report) loads while the worker processes analyse the sessions
     from analysis.study import analyse_files, sessions_in, study_tables
 
     if not args.dir.is_dir():
@@ -36,7 +37,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         print(f"exoconsole study: --workers {args.workers}: accepted 1 or more", file=sys.stderr)
         return 2
-    results, errors = analyse_files(paths, args.workers)
+    results, errors = analyse_files(paths, args.workers, meanwhile=lambda: importlib.import_module("analysis.report"))
     for e in errors:
         print(f"exoconsole study: skipped: {e}", file=sys.stderr)
     for r in results:
@@ -46,6 +47,8 @@ def _run(args: argparse.Namespace) -> int:
         print("exoconsole study: none of the files could be analysed", file=sys.stderr)
         return 2
     out = args.out or (args.dir / "report")
+    from analysis.report import write_report
+
     try:
         html_path = write_report(study_tables(results, errors), out, workers=args.workers)
     except OSError as e:
