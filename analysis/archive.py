@@ -310,7 +310,7 @@ def _fixed_columns(sources: list[tuple[np.ndarray, np.ndarray]], length: int, na
     fixed = np.ones(length, dtype=np.bool_)
     for _, a, b, _ in slots:
         fixed[a:b] = False
-    fixed_cols = np.nonzero(fixed)[0]
+    fixed_mask = np.where(fixed, 0xFF, 0).astype(np.uint8)
     template = np.frombuffer(first, dtype=np.uint8)
     wanted = [s for s in slots if s[0] in names]
     spans = np.array([(a, b) for _, a, b, _ in wanted], dtype=np.int64).reshape(-1, 2)
@@ -318,7 +318,7 @@ def _fixed_columns(sources: list[tuple[np.ndarray, np.ndarray]], length: int, na
     values = np.empty((len(wanted), n), dtype=np.int64)
     row = 0
     for buf, starts in sources:
-        if not _decode_slots(buf, starts, template, fixed_cols, spans, values, row):
+        if not _decode_slots(buf, starts, template, fixed_mask, spans, values, row):
             return None
         row += len(starts)
     cols: dict[str, np.ndarray] = {}
@@ -328,17 +328,20 @@ def _fixed_columns(sources: list[tuple[np.ndarray, np.ndarray]], length: int, na
 
 
 @numba.njit(cache=True)
-def _decode_slots(buf: np.ndarray, starts: np.ndarray, template: np.ndarray, fixed_cols: np.ndarray,
+def _decode_slots(buf: np.ndarray, starts: np.ndarray, template: np.ndarray, fixed_mask: np.ndarray,
                   spans: np.ndarray, out: np.ndarray, row0: int) -> bool:  # fmt: skip
     """Integers of the space-padded slots [a, b) of each message (data at buf[starts[i]:]) into
-    out[slot, row0 + i]; False when a message's text outside the slots (`fixed_cols`) differs from `template`, or a
-    slot holds anything but digits, spaces and a leading minus (then the caller decodes the
-    JSON in general)."""
+    out[slot, row0 + i]; False when a message's text outside the slots (where `fixed_mask` is
+    0xFF) differs from `template`, or a slot holds anything but digits, spaces and a leading
+    minus (then the caller decodes the JSON in general)."""
+    length = template.size
     for i in range(starts.size):
         s0 = starts[i]
-        for c in fixed_cols:
-            if buf[s0 + c] != template[c]:
-                return False
+        differ = np.uint8(0)
+        for c in range(length):  # the whole message, masked, without an early exit: it vectorises
+            differ |= (buf[s0 + c] ^ template[c]) & fixed_mask[c]
+        if differ != 0:
+            return False
         for j in range(spans.shape[0]):
             v = np.int64(0)
             neg = False
@@ -482,4 +485,5 @@ def warm_up() -> None:
     chunk = np.frombuffer(bytes(9), dtype=np.uint8)  # read-only, as chunk bytes are (numba types it so)
     empty = np.zeros(0, dtype=np.int64)
     _scan_records(chunk)
-    _decode_slots(chunk, empty, chunk, empty, np.zeros((0, 2), dtype=np.int64), np.zeros((0, 0), dtype=np.int64), 0)
+    mask = np.zeros(9, dtype=np.uint8)
+    _decode_slots(chunk, empty, chunk, mask, np.zeros((0, 2), dtype=np.int64), np.zeros((0, 0), dtype=np.int64), 0)
