@@ -26,7 +26,7 @@ from cobs import cobs
 
 from rig.interface import Sample
 
-PROTOCOL_VERSION: tuple[int, int] = (1, 1)  # major.minor; a different major is incompatible
+PROTOCOL_VERSION: tuple[int, int] = (2, 0)  # major.minor; a different major is incompatible
 
 MAX_BODY_BYTES = 4096
 MAX_SETPOINTS_PER_FRAME = 500

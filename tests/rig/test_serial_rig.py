@@ -96,7 +96,7 @@ def _device_safe(device: EmulatedDevice) -> bool:
 
 def test_handshake_reports_the_device(rig: SerialRig) -> None:
     info = rig.open()  # idempotent
-    assert info.name == "exo-emulator" and info.protocol_version == "1.1"
+    assert info.name == "exo-emulator" and info.protocol_version == "2.0"
     assert "telemetry_1khz" in info.capabilities
     assert rig.link_stats().connected
 
@@ -132,8 +132,8 @@ def test_estop_from_another_thread_reaches_the_safe_state(rig: SerialRig) -> Non
 
 
 def test_wrong_protocol_version_is_refused_by_name() -> None:
-    with EmulatedDevice(protocol_version=(2, 3)) as dev:
-        with pytest.raises(RigError, match=r"mismatch.*speaks 2\.3.*console speaks 1\.x"):
+    with EmulatedDevice(protocol_version=(3, 1)) as dev:
+        with pytest.raises(RigError, match=r"mismatch.*speaks 3\.1.*console speaks 2\.x"):
             SerialRig(dev.path).open()
         # the port was released: a second attempt gets the same clear answer
         with pytest.raises(RigError, match="mismatch"):

@@ -56,7 +56,7 @@ class Host:
                     return f.message
         raise AssertionError(f"no reply to frame {seq}")
 
-    def hello(self, major: int = 1) -> wire.DeviceHello:
+    def hello(self, major: int = wire.PROTOCOL_VERSION[0]) -> wire.DeviceHello:
         self.send(wire.HostHello(major, 0))
         end = time.monotonic() + 2.0
         while time.monotonic() < end:
@@ -93,10 +93,10 @@ def test_commands_before_hello_are_refused(host: Host) -> None:
 
 
 def test_a_host_of_another_major_version_is_refused(host: Host) -> None:
-    seq = host.send(wire.HostHello(2, 0))
+    seq = host.send(wire.HostHello(3, 0))
     reply = host.reply_to(seq)
     assert isinstance(reply, wire.Nack) and reply.reason_code == wire.NackReason.VERSION
-    assert "1.1" in reply.reason and "2.0" in reply.reason
+    assert "2.0" in reply.reason and "3.0" in reply.reason
 
 
 def test_hello_configure_and_telemetry_at_the_configured_rate(host: Host) -> None:
