@@ -25,7 +25,9 @@ from browser_pages import (
 )  # fmt: skip
 from rig.interface import Status
 
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="needs Debian's chromium (scripts/test.sh installs it)")
+# A developer without Chromium may skip these; CI (CI=true) never does: there a missing browser fails.
+pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists() and not os.environ.get("CI"),
+                                reason="needs Debian's chromium (scripts/test.sh installs it)")
 sync_api = pytest.importorskip("playwright.sync_api")
 
 REFERENCE_RGB = (0x38, 0xD9, 0xF5)
