@@ -9,6 +9,10 @@ messages; the console's fixed-layout JSON telemetry is decoded with numpy.
 
     arc = read_archive("P03_suit-study_20260101-120000.mcap")
     arc.telemetry["force_n"], arc.events[0]["type"], arc.complete
+
+An analysis that needs a few columns names them, `read_archive(path, columns=("t_us",
+"force_n"))`: decoding is most of the reading time, so only those are decoded while reading
+and any other column when it is first used.
 """
 from __future__ import annotations
 
