@@ -199,6 +199,19 @@ def new_archive_path(out_dir: Path, participant_id: str, protocol_name: str, sta
     return path
 
 
+
+def _message_headers(channel_id: int, log_time_ns: np.ndarray, payload_lengths: np.ndarray | int) -> np.ndarray:
+    """MCAP Message record headers (opcode, record length, channel, sequence, log and publish
+    time = log time) for a batch of messages, as one structured array."""
+    hdr = np.empty(log_time_ns.shape[0], dtype=_MESSAGE_HEADER)
+    hdr["op"] = Opcode.MESSAGE
+    hdr["len"] = np.asarray(payload_lengths) + _MESSAGE_FIXED_LEN
+    hdr["ch"] = channel_id
+    hdr["seq"] = 0
+    hdr["log"] = log_time_ns
+    hdr["pub"] = log_time_ns
+    return hdr
+
 class ArchiveWriter:
     """Appends records to one new MCAP file; `close()` writes the summary and footer.
 
@@ -310,14 +323,7 @@ class ArchiveWriter:
             raise self._failed
         t = np.asarray(log_time_ns, dtype=np.uint64)
         lengths = np.fromiter(map(len, data), dtype=np.int64, count=n)
-        hdr = np.empty(n, dtype=_MESSAGE_HEADER)
-        hdr["op"] = Opcode.MESSAGE
-        hdr["len"] = lengths + _MESSAGE_FIXED_LEN
-        hdr["ch"] = channel_id
-        hdr["seq"] = 0
-        hdr["log"] = t
-        hdr["pub"] = t
-        hb = hdr.tobytes()
+        hb = _message_headers(channel_id, t, lengths).tobytes()
         k = _MESSAGE_HEADER_SIZE
         heads = [hb[i : i + k] for i in range(0, n * k, k)]
         record_len = lengths + k
@@ -334,13 +340,7 @@ class ArchiveWriter:
             raise self._failed
         t = np.asarray(log_time_ns, dtype=np.uint64)
         k = _MESSAGE_HEADER_SIZE
-        hdr = np.empty(n, dtype=_MESSAGE_HEADER)
-        hdr["op"] = Opcode.MESSAGE
-        hdr["len"] = length + _MESSAGE_FIXED_LEN
-        hdr["ch"] = channel_id
-        hdr["seq"] = 0
-        hdr["log"] = t
-        hdr["pub"] = t
+        hdr = _message_headers(channel_id, t, length)
         records = np.empty((n, k + length), dtype=np.uint8)
         records[:, :k] = hdr.view(np.uint8).reshape(n, k)
         records[:, k:] = payload
